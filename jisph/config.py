@@ -1,0 +1,104 @@
+"""Static solver choices (hashable; settled when the step is built, so the compiled step has no
+branches on them). Continuous, differentiable values live in ``jisph.state.Params`` instead."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+BOUNDARIES = ("mvmrg", "pseudo_neumann")
+WALL_VELOCITIES = ("slip", "no_slip")
+MARKER_INTERPOLATIONS = ("corrected", "plain")
+SURFACE_PRESSURES = ("half_layer", "zero")
+H_OVER_DX_RANGE = (1.0, 2.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """How the scene is solved.
+
+    boundary: ``"mvmrg"`` (marker on the surface, Neumann condition solved in the PPE) or
+        ``"pseudo_neumann"`` (mirror marker, wall pressure explicit from the last step).
+    wall_velocity: ``"slip"`` or ``"no_slip"`` (wall velocity from the markers, used by viscosity).
+    marker_interpolation: ``"corrected"`` (Shepard of p_k + rho0 (g - a).(X_w - x_k): exact for
+        hydrostatics) or ``"plain"`` (Shepard of p_k, then the hydrostatic offset marker -> wall).
+    mvmrg_sweeps: deferred-correction sweeps per step (each one CG solve); sweep_relaxation: omega.
+    cg_tol, cg_maxiter: relative residual target and iteration cap of each pressure solve.
+    surface_density_ratio, surface_div_r: a fluid particle is on the free surface when both
+        rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
+        2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
+        top particle centres lie dx/2 below the physical surface) or ``"zero"``.
+    h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
+        layers are sized for it.
+    cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
+    skin: neighbour-list skin in units of dx. dry_threshold: a marker whose kernel completeness is
+        below this is dry (wall pressure 0, or per-pair elimination under MVMRG).
+    dtype: "float32" (default, fast) or "float64" (gradient checks; needs jax x64 enabled).
+    """
+
+    kernel: str = "wendland_c2"
+    boundary: str = "mvmrg"
+    wall_velocity: str = "no_slip"
+    marker_interpolation: str = "corrected"
+    mvmrg_sweeps: int = 1
+    sweep_relaxation: float = 1.0
+    cg_tol: float = 1e-5
+    cg_maxiter: int = 500
+    surface_density_ratio: float = 0.95
+    surface_div_r: float | None = None
+    surface_pressure: str = "half_layer"
+    h_over_dx_max: float = 1.6
+    cfl: float = 0.2
+    dt: float | None = None
+    skin: float = 0.5
+    dry_threshold: float = 0.1
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        def check(name, value, allowed):
+            if value not in allowed:
+                raise ValueError(f"Config.{name} = {value!r} is not one of {list(allowed)}")
+
+        check("boundary", self.boundary, BOUNDARIES)
+        check("wall_velocity", self.wall_velocity, WALL_VELOCITIES)
+        check("marker_interpolation", self.marker_interpolation, MARKER_INTERPOLATIONS)
+        check("surface_pressure", self.surface_pressure, SURFACE_PRESSURES)
+        check("dtype", self.dtype, ("float32", "float64"))
+        from .kernels import KERNELS
+
+        check("kernel", self.kernel, tuple(KERNELS))
+        lo, hi = H_OVER_DX_RANGE
+        if not (lo <= self.h_over_dx_max <= hi):
+            raise ValueError(f"Config.h_over_dx_max = {self.h_over_dx_max} outside the supported range [{lo}, {hi}]")
+        if self.mvmrg_sweeps < 0:
+            raise ValueError(f"Config.mvmrg_sweeps must be >= 0, got {self.mvmrg_sweeps}")
+        if not (0.0 < self.sweep_relaxation <= 1.0):
+            raise ValueError(f"Config.sweep_relaxation must be in (0, 1], got {self.sweep_relaxation}")
+        if not (self.cg_tol > 0 and self.cg_maxiter >= 1):
+            raise ValueError("Config.cg_tol must be > 0 and Config.cg_maxiter >= 1")
+        if not (0.0 < self.cfl <= 1.0):
+            raise ValueError(f"Config.cfl must be in (0, 1], got {self.cfl}")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"Config.dt must be positive, got {self.dt}")
+        if not self.skin > 0:
+            raise ValueError(f"Config.skin must be positive, got {self.skin}")
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+    def div_r_threshold(self, dim: int) -> float:
+        return self.surface_div_r if self.surface_div_r is not None else {2: 1.7, 3: 2.4}[dim]
+
+    def wall_layers(self) -> int:
+        """Wall layers needed so a fluid particle at the wall has a full kernel support."""
+        return int(math.ceil(2.0 * self.h_over_dx_max - 1e-9))
+
+
+def time_step(h: float, velocity_scale: float, cfl: float, nu: float = 0.0, g: float = 9.81) -> float:
+    """dt = min(cfl h / U, 0.125 h^2 / nu, 0.25 sqrt(h / g)) (METHOD.md, step 8)."""
+    dt = cfl * h / velocity_scale
+    if nu > 0:
+        dt = min(dt, 0.125 * h * h / nu)
+    if g > 0:
+        dt = min(dt, 0.25 * math.sqrt(h / g))
+    return dt

@@ -1,0 +1,90 @@
+"""Physical effects: small pieces a scene composes, like optax transformations.
+
+An ``Effect`` contributes an acceleration to the predictor (``accelerate``), or a correction of the
+positions after the step (``shift``), or both. Its continuous parameters (``defaults``) live in
+``Params.effects[effect.name]``, so they are traced and differentiable. The step traces only the
+effects the scene names: a scene without viscosity compiles no viscosity sum.
+
+Each hook receives a ``StepContext`` (see ``jisph.step``), which exposes the pair tables and computes
+things like the wall velocity lazily, only if some effect asks for them.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+
+from . import operators as ops
+
+
+class Effect(NamedTuple):
+    name: str
+    defaults: dict
+    accelerate: Callable | None = None  # (ctx, params_of_effect) -> (n_fluid, dim) m/s^2
+    shift: Callable | None = None  # (ctx, params_of_effect, x_new) -> displacement (n_fluid, dim) m
+    body_force: tuple | None = None  # constant acceleration entering the wall Neumann data (gravity)
+
+
+def gravity(g=(0.0, -9.81)) -> Effect:
+    """Uniform gravity g (m/s^2). Also enters the wall condition dp/dn = rho (g - a) . n."""
+    g = tuple(float(v) for v in g)
+
+    def accelerate(ctx, _):
+        return jnp.broadcast_to(jnp.asarray(g, ctx.dtype), ctx.u.shape)
+
+    return Effect("gravity", {}, accelerate=accelerate, body_force=g)
+
+
+def laminar_viscosity(nu: float = 1e-6) -> Effect:
+    """nu lap u (Morris et al. 1997 form), kinematic viscosity nu in m^2/s; walls take the marker
+    velocity (slip or no-slip, ``Config.wall_velocity``)."""
+
+    def accelerate(ctx, prm):
+        return prm["nu"] * ctx.velocity_laplacian()
+
+    return Effect("laminar_viscosity", {"nu": float(nu)}, accelerate=accelerate)
+
+
+def sps_turbulence(smagorinsky: float = 0.12) -> Effect:
+    """Sub-particle-scale eddy viscosity nu_t = (C_s dx)^2 |S| (Smagorinsky; Gotoh et al. 2001), added
+    to the Laplacian of u. |S| = sqrt(2 S:S) from the renormalised velocity gradient."""
+
+    def accelerate(ctx, prm):
+        grad_u = ctx.velocity_gradient()  # (n, dim, dim)
+        s = 0.5 * (grad_u + jnp.swapaxes(grad_u, 1, 2))
+        s_norm = jnp.sqrt(2.0 * jnp.sum(s * s, axis=(1, 2)) + 1e-30)
+        nu_t = (prm["smagorinsky"] * ctx.dx) ** 2 * s_norm
+        return nu_t[:, None] * ctx.velocity_laplacian()
+
+    return Effect("sps_turbulence", {"smagorinsky": float(smagorinsky)}, accelerate=accelerate)
+
+
+def particle_shifting(coefficient: float = 0.05, max_shift: float = 0.1) -> Effect:
+    """Fickian particle shifting (Lind et al. 2012): dr = -D grad C, D = coefficient * h^2.
+
+    At and next to the free surface only the tangential part is kept (the normal from the fluid
+    concentration gradient), so the surface is not smeared outward. |dr| is capped at max_shift * dx.
+    """
+
+    def shift(ctx, prm, x_new):
+        grad_c = ctx.concentration_gradient()
+        dr = -prm["coefficient"] * ctx.h**2 * grad_c
+        n = ctx.surface_normal()
+        near = ctx.near_surface()
+        dr_t = dr - jnp.sum(dr * n, axis=-1, keepdims=True) * n
+        dr = jnp.where(near[:, None], dr_t, dr)
+        cap = prm["max_shift"] * ctx.dx
+        norm = jnp.sqrt(jnp.sum(dr * dr, axis=-1, keepdims=True) + 1e-30)
+        return dr * jnp.minimum(1.0, cap / norm)
+
+    return Effect("particle_shifting", {"coefficient": float(coefficient), "max_shift": float(max_shift)}, shift=shift)
+
+
+EFFECTS = {
+    "gravity": gravity,
+    "laminar_viscosity": laminar_viscosity,
+    "sps_turbulence": sps_turbulence,
+    "particle_shifting": particle_shifting,
+}
+
+del ops

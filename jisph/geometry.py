@@ -1,0 +1,277 @@
+"""Solid geometry and wall particles (numpy, evaluated when a scene is built, never traced).
+
+A *shape* answers ``distance(points) -> (phi, normal)``: the signed distance to the true surface
+(phi < 0 inside the solid, > 0 in the fluid) and the unit surface normal at the closest surface point,
+pointing from the solid into the fluid. Distances are exact (closest point on the surface), which is
+what the virtual markers need: the marker of a wall particle at X with depth d = -phi lies at
+X + s d n, s = 1 on the surface (MVMRG) and s = 2 at the mirror point (pseudo-Neumann).
+
+Wall particles sit on a regular grid inside the solid (the grid need not conform to the surface:
+"incompatible" walls), ``layers`` deep, enough for the kernel support of the largest h allowed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+
+def _unit(v, eps=1e-300):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps)
+
+
+class Shape:
+    """Base class: subclasses implement ``distance``; ``dim`` is 2 or 3."""
+
+    dim: int
+
+    def distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        raise NotImplementedError
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Tank(Shape):
+    """Solid all around the open box [lo, hi] (the fluid may be anywhere inside it).
+
+    Axis 1 (y) is vertical, up. The top is open: the fluid region extends upward without limit, and
+    wall particles are generated only up to ``hi[1]`` (see ``bounds``); walls are ``thickness`` thick.
+    """
+
+    lo: tuple
+    hi: tuple
+    thickness: float
+
+    @property
+    def dim(self):
+        return len(self.lo)
+
+    def distance(self, points):
+        lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
+        hi_open = hi.copy()
+        hi_open[1] = np.inf  # open top: the fluid region extends upward
+        x = np.asarray(points, float)
+        c = np.clip(x, lo, hi_open)
+        outside = np.any(x != c, axis=-1)
+        d_out = np.linalg.norm(c - x, axis=-1)
+        n_out = _unit(c - x)
+        # inside: nearest face
+        dl = x - lo
+        dh = hi_open - x
+        dd = np.concatenate([dl, dh], axis=-1)
+        k = np.argmin(dd, axis=-1)
+        d_in = np.take_along_axis(dd, k[:, None], axis=-1)[:, 0]
+        n_in = np.zeros_like(x)
+        dim = x.shape[-1]
+        axis = k % dim
+        sign = np.where(k < dim, 1.0, -1.0)
+        n_in[np.arange(len(x)), axis] = sign
+        phi = np.where(outside, -d_out, d_in)
+        normal = np.where(outside[:, None], n_out, n_in)
+        return phi, normal
+
+    def bounds(self):
+        lo = np.asarray(self.lo, float) - self.thickness
+        hi = np.asarray(self.hi, float) + self.thickness
+        hi[1] = self.hi[1]
+        return lo, hi
+
+
+def _segment_closest(points, a, b):
+    """Closest points on segments a->b (m segments) for each point: returns (n, m, dim)."""
+    ab = b - a  # (m, d)
+    ap = points[:, None, :] - a[None]  # (n, m, d)
+    t = np.clip(np.sum(ap * ab[None], -1) / np.maximum(np.sum(ab * ab, -1), 1e-300)[None], 0.0, 1.0)
+    return a[None] + t[..., None] * ab[None]
+
+
+@dataclass(frozen=True)
+class Polygon(Shape):
+    """2-D polygon (vertices counter-clockwise or not). ``solid_inside`` says which side is solid.
+
+    With ``solid_inside=False`` the polygon is a container: fluid inside, solid outside it within
+    ``thickness``. Edges listed in ``open_edges`` (index i: vertex i to i+1) are not walls (an open top).
+    """
+
+    vertices: tuple
+    solid_inside: bool = True
+    thickness: float = 0.0
+    open_edges: tuple = ()
+
+    dim = 2
+
+    def _inside(self, x):
+        v = np.asarray(self.vertices, float)
+        w = np.roll(v, -1, axis=0)
+        # winding number by crossings
+        y = x[:, 1][:, None]
+        cond = (v[None, :, 1] <= y) != (w[None, :, 1] <= y)
+        xint = v[None, :, 0] + (y - v[None, :, 1]) * (w[None, :, 0] - v[None, :, 0]) / np.where(
+            w[None, :, 1] - v[None, :, 1] == 0, 1e-300, w[None, :, 1] - v[None, :, 1]
+        )
+        crossings = np.sum(cond & (x[:, 0][:, None] < xint), axis=1)
+        return crossings % 2 == 1
+
+    def distance(self, points):
+        x = np.asarray(points, float)
+        v = np.asarray(self.vertices, float)
+        w = np.roll(v, -1, axis=0)
+        keep = np.array([i not in self.open_edges for i in range(len(v))])
+        cp = _segment_closest(x, v[keep], w[keep])
+        d = np.linalg.norm(cp - x[:, None, :], axis=-1)
+        k = np.argmin(d, axis=1)
+        dist = d[np.arange(len(x)), k]
+        closest = cp[np.arange(len(x)), k]
+        inside = self._inside(x)
+        in_solid = inside if self.solid_inside else ~inside
+        phi = np.where(in_solid, -dist, dist)
+        # normal from the solid towards the fluid
+        to_pt = _unit(x - closest)
+        normal = np.where(in_solid[:, None], -to_pt, to_pt)
+        # points exactly on the surface: use the edge normal
+        on = dist < 1e-12
+        if np.any(on):
+            e = (w[keep] - v[keep])[k[on]]
+            en = _unit(np.stack([e[:, 1], -e[:, 0]], -1))  # right-hand normal
+            # orient towards fluid: test a small step
+            probe = x[on] + 1e-9 * en
+            pin = self._inside(probe)
+            fluid = ~pin if self.solid_inside else pin
+            normal[on] = np.where(fluid[:, None], en, -en)
+        return phi, normal
+
+    def bounds(self):
+        v = np.asarray(self.vertices, float)
+        return v.min(0) - self.thickness, v.max(0) + self.thickness
+
+
+@dataclass(frozen=True)
+class HalfSpace(Shape):
+    """Solid on the side of the plane opposite to ``normal``: phi = (x - point) . normal."""
+
+    point: tuple
+    normal: tuple
+
+    @property
+    def dim(self):
+        return len(self.point)
+
+    def distance(self, points):
+        n = np.asarray(self.normal, float)
+        n = n / np.linalg.norm(n)
+        phi = (np.asarray(points, float) - np.asarray(self.point, float)) @ n
+        return phi, np.broadcast_to(n, np.shape(points)).copy()
+
+    def bounds(self):
+        return None
+
+
+@dataclass(frozen=True)
+class Box(Shape):
+    """A solid box [lo, hi] (a gate, a step, a plate)."""
+
+    lo: tuple
+    hi: tuple
+
+    @property
+    def dim(self):
+        return len(self.lo)
+
+    def distance(self, points):
+        lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
+        x = np.asarray(points, float)
+        c = np.clip(x, lo, hi)
+        outside = np.any(x != c, axis=-1)
+        d_out = np.linalg.norm(x - c, axis=-1)
+        n_out = _unit(x - c)
+        dd = np.concatenate([x - lo, hi - x], axis=-1)
+        k = np.argmin(dd, axis=-1)
+        d_in = np.take_along_axis(dd, k[:, None], axis=-1)[:, 0]
+        dim = x.shape[-1]
+        n_in = np.zeros_like(x)
+        n_in[np.arange(len(x)), k % dim] = np.where(k < dim, -1.0, 1.0)
+        return np.where(outside, d_out, -d_in), np.where(outside[:, None], n_out, n_in)
+
+    def bounds(self):
+        return np.asarray(self.lo, float), np.asarray(self.hi, float)
+
+
+@dataclass(frozen=True)
+class Sphere(Shape):
+    """A solid disc (2-D) or ball (3-D)."""
+
+    center: tuple
+    radius: float
+
+    @property
+    def dim(self):
+        return len(self.center)
+
+    def distance(self, points):
+        v = np.asarray(points, float) - np.asarray(self.center, float)
+        r = np.linalg.norm(v, axis=-1)
+        return r - self.radius, _unit(v)
+
+    def bounds(self):
+        c = np.asarray(self.center, float)
+        return c - self.radius, c + self.radius
+
+
+class WallParticles(NamedTuple):
+    """Wall particles at rest (t = 0): positions, depth d below the true surface, surface normal n,
+    and the index of the body each belongs to."""
+
+    x: np.ndarray  # (n, dim)
+    depth: np.ndarray  # (n,)
+    normal: np.ndarray  # (n, dim)
+    body: np.ndarray  # (n,) int
+
+
+def lattice(lo, hi, dx, origin=None):
+    """Points origin + (k + 1/2) dx of the regular grid that lie in the box [lo, hi]."""
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    origin = np.zeros_like(lo) if origin is None else np.asarray(origin, float)
+    axes = []
+    for a in range(len(lo)):
+        k0 = np.ceil((lo[a] - origin[a]) / dx - 0.5 - 1e-9)
+        k1 = np.floor((hi[a] - origin[a]) / dx - 0.5 + 1e-9)
+        axes.append(origin[a] + (np.arange(k0, k1 + 1) + 0.5) * dx)
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=-1)
+
+
+def wall_particles(shapes: Sequence[Shape], dx: float, layers: int, lo, hi, grid_origin=None) -> WallParticles:
+    """Grid points inside any solid, at most ``layers * dx`` below its surface.
+
+    A grid point inside several solids belongs to the one whose surface is nearest. ``lo, hi`` bound
+    the region searched (it should cover the solids' walls near the fluid).
+    """
+    pts = lattice(lo, hi, dx, grid_origin)
+    best_phi = np.full(len(pts), np.inf)
+    best_n = np.zeros_like(pts)
+    best_b = np.full(len(pts), -1)
+    depth_max = layers * dx
+    for b, s in enumerate(shapes):
+        phi, n = s.distance(pts)
+        take = (phi < 0) & (-phi < np.abs(best_phi))
+        best_phi = np.where(take, phi, best_phi)
+        best_n = np.where(take[:, None], n, best_n)
+        best_b = np.where(take, b, best_b)
+    keep = (best_b >= 0) & (-best_phi <= depth_max + 1e-9)
+    # a point that is inside one solid but in the fluid region of none is a wall particle; drop grid
+    # points that are inside a solid only because of a shape that has no surface near (none here)
+    return WallParticles(pts[keep], -best_phi[keep], best_n[keep], best_b[keep].astype(np.int32))
+
+
+def fluid_clearance(shapes: Sequence[Shape], points) -> np.ndarray:
+    """min over solids of the signed distance (negative: the point is inside a solid)."""
+    pts = np.asarray(points, float)
+    out = np.full(len(pts), np.inf)
+    for s in shapes:
+        out = np.minimum(out, s.distance(pts)[0])
+    return out

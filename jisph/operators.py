@@ -1,0 +1,177 @@
+"""Pairwise SPH operators as small pure functions over a dense neighbour table.
+
+Everything works on a ``Pairs`` table built once per step: for each row i (a particle or a marker
+point) its neighbours j, padded to a fixed width K. Index ``n`` (= number of points) marks padding; a
+padded entry has ``mask`` False and contributes nothing. Operators take per-point arrays (shape
+``(n, ...)``), or already paired values (shape ``(n, K, ...)``) where a neighbour's value depends on the
+pair (wall pressures seen by one fluid particle).
+
+Conventions: x_ij = x_i - x_j, r = |x_ij|, grad W_ij = W'(r) x_ij / r (gradient with respect to x_i).
+V_j is the volume of point j (m_j / rho_j, or dx^dim).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .kernels import Kernel
+
+
+class Pairs(NamedTuple):
+    idx: jnp.ndarray  # (n, K) neighbour indices, n = padding
+    mask: jnp.ndarray  # (n, K) bool: real neighbour within the kernel support
+    xij: jnp.ndarray  # (n, K, dim)
+    r: jnp.ndarray  # (n, K)
+    w: jnp.ndarray  # (n, K) W(r_ij, h)
+    gradw: jnp.ndarray  # (n, K, dim) grad_i W_ij
+    f: jnp.ndarray  # (n, K) F_ij = -x_ij . grad W_ij / (r^2 + eta^2) >= 0
+
+
+def gather(values, idx):
+    """values[j] for each neighbour slot, with zeros for padding (index n)."""
+    pad = jnp.zeros((1,) + values.shape[1:], values.dtype)
+    return jnp.concatenate([values, pad], axis=0)[idx]
+
+
+def pairs(xi, points, idx, kernel: Kernel, h, valid=None):
+    """Pair geometry between row points ``xi`` (n, dim) and their neighbours ``points[idx]``.
+
+    ``idx`` (n, K) indexes ``points``; entries >= len(points) are padding. ``valid`` (n, K) optionally
+    restricts which neighbours count (e.g. fluid only).
+    """
+    xj = gather(points, idx)
+    xij = xi[:, None, :] - xj
+    real = idx < points.shape[0]
+    valid = real if valid is None else (real & valid)
+    r2 = jnp.sum(xij**2, axis=-1)
+    r2 = jnp.where(valid, r2, 1.0)  # keep sqrt finite and differentiable on padding
+    r = jnp.sqrt(jnp.maximum(r2, 1e-30))
+    mask = valid & (r < kernel.support * h)
+    w = jnp.where(mask, kernel.w(r, h), 0.0)
+    dw = jnp.where(mask, kernel.dw(r, h), 0.0)
+    gradw = (dw / r)[..., None] * xij
+    eta2 = (0.1 * h) ** 2
+    f = -dw * r / (r2 + eta2)
+    return Pairs(idx, mask, xij, r, w, gradw, jnp.where(mask, f, 0.0))
+
+
+def kernel_sum(p: Pairs, vj):
+    """sum_j V_j W_ij (the kernel completeness; 1 inside a full support, excluding self)."""
+    return jnp.sum(p.w * vj, axis=1)
+
+
+def density(p: Pairs, mass_j, self_mass, w0):
+    """Summation density rho_i = m_i W(0) + sum_j m_j W_ij (kg/m^dim)."""
+    return self_mass * w0 + jnp.sum(p.w * mass_j, axis=1)
+
+
+def shepard(p: Pairs, vj, fj, self_weight=None, fi=None):
+    """Shepard (zeroth-order corrected) interpolation sum_j f_j W V / sum_j W V.
+
+    ``fj`` are paired values (n, K, ...). Optionally include the row's own value with ``self_weight``.
+    Returns (value, completeness) where completeness = sum_j W_ij V_j.
+    """
+    wv = p.w * vj
+    num = jnp.einsum("nk,nk...->n...", wv, fj)
+    den = jnp.sum(wv, axis=1)
+    if self_weight is not None:
+        num = num + self_weight[..., None] * fi if fi.ndim > 1 else num + self_weight * fi
+        den = den + self_weight
+    safe = jnp.where(den > 0, den, 1.0)
+    val = num / (safe[..., None] if num.ndim > 1 else safe)
+    return val, den
+
+
+def divergence(p: Pairs, vj, ui, uj):
+    """div u_i = sum_j V_j (u_j - u_i) . grad W_ij (difference form: exact for constant fields)."""
+    duij = uj - ui[:, None, :]
+    return jnp.sum(vj * jnp.sum(duij * p.gradw, axis=-1), axis=1)
+
+
+def position_divergence(p: Pairs, vj):
+    """div r = -sum_j V_j x_ij . grad W_ij: about dim inside the fluid, lower at a free surface."""
+    return -jnp.sum(vj * jnp.sum(p.xij * p.gradw, axis=-1), axis=1)
+
+
+def renormalisation(p: Pairs, vj, det_min=1e-3):
+    """Gradient correction matrices L_i = [sum_j V_j (x_j - x_i) (x) grad W_ij]^-1.
+
+    With L_i, ``gradient`` is exact for linear fields wherever the support is not degenerate. Where the
+    moment matrix is nearly singular (|det| < det_min, isolated particles) the identity is used.
+    """
+    b = jnp.einsum("nk,nkd,nke->nde", vj, -p.xij, p.gradw)
+    dim = b.shape[-1]
+    eye = jnp.eye(dim, dtype=b.dtype)
+    det = jnp.linalg.det(b)
+    ok = jnp.abs(det) > det_min
+    b_safe = jnp.where(ok[:, None, None], b, eye)
+    return jnp.where(ok[:, None, None], jnp.linalg.inv(b_safe), eye)
+
+
+def gradient(p: Pairs, vj, fi, fj, L=None):
+    """grad f_i = [L_i] sum_j V_j (f_j - f_i) grad W_ij for scalar f (paired fj of shape (n, K))."""
+    g = jnp.einsum("nk,nkd->nd", vj * (fj - fi[:, None]), p.gradw)
+    if L is not None:
+        g = jnp.einsum("nde,ne->nd", L, g)
+    return g
+
+
+def concentration_gradient(p: Pairs, vj):
+    """grad C_i = sum_j V_j grad W_ij (points towards higher particle concentration)."""
+    return jnp.einsum("nk,nkd->nd", vj, p.gradw)
+
+
+def laplacian_coefficients(p: Pairs, mass_i, mass_j, rho_i, rho_j):
+    """a_ij = 4 m_j F_ij / (rho_i + rho_j) (symmetric when masses are equal), so that
+    -lap f_i = sum_j a_ij (f_i - f_j)."""
+    return jnp.where(p.mask, 4.0 * mass_j * p.f / (rho_i[:, None] + rho_j), 0.0)
+
+
+def laplacian(a, fi, fj):
+    """lap f_i = sum_j a_ij (f_j - f_i) for scalar (n,) or vector (n, dim) fields."""
+    if fi.ndim == 1:
+        return jnp.sum(a * (fj - fi[:, None]), axis=1)
+    return jnp.einsum("nk,nkd->nd", a, fj - fi[:, None, :])
+
+
+def mls_linear(p: Pairs, vj, fj, ridge=1e-6):
+    """Linear moving-least-squares value of f at each row point (exact for linear fields).
+
+    Solves the weighted least-squares fit f(x) ~ c0 + c.(x - x_i) with weights W_ij V_j and returns c0.
+    Returns (value, completeness).
+    """
+    dim = p.xij.shape[-1]
+    basis = jnp.concatenate([jnp.ones(p.r.shape + (1,), p.xij.dtype), -p.xij], axis=-1)  # (n,K,1+dim)
+    wv = p.w * vj
+    m = jnp.einsum("nk,nka,nkb->nab", wv, basis, basis)
+    m = m + ridge * jnp.eye(dim + 1, dtype=m.dtype) * jnp.maximum(jnp.trace(m, axis1=1, axis2=2), 1e-30)[:, None, None] / (dim + 1)
+    rhs = jnp.einsum("nk,nka,nk->na", wv, basis, fj)
+    c = jnp.linalg.solve(m, rhs[..., None])[..., 0]
+    return c[:, 0], jnp.sum(wv, axis=1)
+
+
+def max_over_neighbors(p: Pairs, flag_j):
+    """True where any real neighbour has the flag (e.g. 'next to the free surface')."""
+    return jnp.any(p.mask & flag_j, axis=1)
+
+
+__all__ = [
+    "Pairs",
+    "gather",
+    "pairs",
+    "kernel_sum",
+    "density",
+    "shepard",
+    "divergence",
+    "position_divergence",
+    "renormalisation",
+    "gradient",
+    "concentration_gradient",
+    "laplacian_coefficients",
+    "laplacian",
+    "mls_linear",
+    "max_over_neighbors",
+]
+del jax

@@ -1,0 +1,78 @@
+"""The pressure solve: Jacobi-preconditioned conjugate gradients with warm start.
+
+``solve(matvec, b, x0, diag, ...)`` solves A x = b for a symmetric positive definite A given as a
+matrix-free ``matvec``. It is our own PCG (a ``lax.while_loop``) rather than
+``jax.scipy.sparse.linalg.cg`` so that it reports what that one does not: the iteration count and the
+true relative residual |b - A x| / |b|, checked after the loop. It is wrapped in
+``lax.custom_linear_solve``, so reverse- and forward-mode derivatives are obtained implicitly, by a
+second CG solve with the same (symmetric) operator; they are right only if both solves converge.
+
+Pass the positive operator (A = -Laplacian): CG needs p^T A p > 0 and would otherwise stall.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+class SolveInfo(NamedTuple):
+    iterations: jnp.ndarray  # int32
+    residual: jnp.ndarray  # relative residual |b - A x| / max(|b|, tiny)
+
+
+def _pcg(matvec, b, x0, inv_diag, tol, atol, maxiter):
+    bnorm = jnp.sqrt(jnp.vdot(b, b))
+    thresh = jnp.maximum(tol * bnorm, atol)
+    r0 = b - matvec(x0)
+    z0 = inv_diag * r0
+    rz0 = jnp.vdot(r0, z0)
+
+    def cond(c):
+        x, r, z, d, rz, k = c
+        return (jnp.sqrt(jnp.vdot(r, r)) > thresh) & (k < maxiter)
+
+    def body(c):
+        x, r, z, d, rz, k = c
+        ad = matvec(d)
+        dad = jnp.vdot(d, ad)
+        alpha = rz / jnp.where(dad > 0, dad, 1.0)
+        alpha = jnp.where(dad > 0, alpha, 0.0)  # breakdown: stop moving (residual check reports it)
+        x = x + alpha * d
+        r = r - alpha * ad
+        z = inv_diag * r
+        rz_new = jnp.vdot(r, z)
+        beta = rz_new / jnp.where(rz != 0, rz, 1.0)
+        d = z + beta * d
+        k = jnp.where(dad > 0, k + 1, maxiter)
+        return x, r, z, d, rz_new, k
+
+    x, r, *_, k = lax.while_loop(cond, body, (x0, r0, z0, z0, rz0, jnp.asarray(0, jnp.int32)))
+    true_r = b - matvec(x)
+    res = jnp.sqrt(jnp.vdot(true_r, true_r)) / jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
+    return x, SolveInfo(k, res)
+
+
+def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000):
+    """Solve A x = b (A symmetric positive definite, ``diag`` its diagonal for Jacobi).
+
+    Returns (x, SolveInfo). Differentiable in b and in anything ``matvec`` closes over.
+    """
+    inv_diag = 1.0 / jnp.where(diag > 0, diag, 1.0)
+    inv_diag = lax.stop_gradient(inv_diag)
+    x0 = lax.stop_gradient(x0)
+
+    def _solve(mv, rhs):
+        return _pcg(mv, rhs, x0, inv_diag, tol, atol, maxiter)
+
+    def _solve_t(mv, rhs):  # the adjoint solve starts from zero
+        return _pcg(mv, rhs, jnp.zeros_like(rhs), inv_diag, tol, atol, maxiter)
+
+    x, info = lax.custom_linear_solve(matvec, b, solve=_solve, transpose_solve=_solve_t, symmetric=True, has_aux=True)
+    return x, info
+
+
+__all__ = ["solve", "SolveInfo"]
+del jax

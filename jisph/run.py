@@ -1,0 +1,87 @@
+"""Runs: ``lax.scan`` over chunks of steps, with the guards that need the host between chunks.
+
+``simulate`` jits one chunk (``chunk`` steps under ``lax.scan``) and loops over chunks in Python. After
+each chunk it checks the neighbour-list overflow flag: on overflow it re-allocates the list (outside
+jit, with more capacity) and redoes the chunk from its start, so no neighbour is dropped. On a
+non-finite value it stops and raises ``RunFailed``, which carries everything computed up to the last
+good chunk.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .state import Diagnostics, Params, State
+
+
+@dataclass
+class History:
+    """Per-step diagnostics (numpy, concatenated over chunks) and snapshots at chunk ends."""
+
+    diagnostics: dict = field(default_factory=dict)
+    snapshots: list = field(default_factory=list)  # dicts with t, x, u, p
+    wall_time: float = 0.0
+    reallocations: int = 0
+
+    def append(self, diag: Diagnostics):
+        d = {k: np.asarray(v) for k, v in vars(diag).items() if v is not None}
+        for k, v in d.items():
+            self.diagnostics.setdefault(k, []).append(v)
+
+    def array(self, key):
+        return np.concatenate(self.diagnostics[key]) if key in self.diagnostics else np.zeros(0)
+
+
+class RunFailed(RuntimeError):
+    def __init__(self, message, history: History, state: State):
+        super().__init__(message)
+        self.history = history
+        self.state = state
+
+
+def make_chunk(step: Callable, chunk: int):
+    """A jitted function running ``chunk`` steps: (state, params) -> (state, stacked Diagnostics)."""
+
+    @jax.jit
+    def run_chunk(state, params):
+        return jax.lax.scan(lambda s, _: step(s, params), state, None, length=chunk)
+
+    return run_chunk
+
+
+def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 100, snapshot_every: int = 1,
+             progress: Callable | None = None) -> tuple[State, History]:
+    """Advance ``n_steps`` steps (rounded up to whole chunks). Returns the final state and History."""
+    run_chunk = make_chunk(solver.step, chunk)
+    hist = History()
+    t0 = time.perf_counter()
+    n_chunks = -(-n_steps // chunk)
+    k = 0
+    while k < n_chunks:
+        new, diag = run_chunk(state, params)
+        if bool(jnp.any(diag.overflow)):
+            state = solver.reallocate(state, params)
+            hist.reallocations += 1
+            if hist.reallocations > 20:
+                raise RunFailed("neighbour list keeps overflowing", hist, state)
+            continue
+        if not bool(jnp.all(diag.finite)):
+            bad = int(np.argmin(np.asarray(diag.finite)))
+            hist.wall_time = time.perf_counter() - t0
+            raise RunFailed(
+                f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s); "
+                f"output kept up to t = {float(state.t):.6g} s", hist, state)
+        state = new
+        hist.append(diag)
+        k += 1
+        if snapshot_every and (k % snapshot_every == 0 or k == n_chunks):
+            hist.snapshots.append(dict(t=float(state.t), x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p)))
+        if progress is not None:
+            progress(state, diag, time.perf_counter() - t0)
+    hist.wall_time = time.perf_counter() - t0
+    return state, hist

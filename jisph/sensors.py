@@ -1,0 +1,77 @@
+"""Pressure sensors: the pressure at a point on a wall, interpolated from the fluid near it.
+
+How a value is obtained (and why): a wall sensor sees the fluid only on one side, so a plain Shepard
+average of nearby pressures lags the wall-normal gradient (METHOD.md: 2.3-3.0 % low in a still tank).
+We interpolate the pressure *corrected to the sensor point*,
+
+    p(X_s) = sum_k W_k V_k [p_k + rho0 (g - a) . (X_s - x_k)] / sum_k W_k V_k,
+
+over fluid particles k only (wall particles carry no measured pressure), which is exact for a
+hydrostatic field wherever the support lies, and is the kernel-corrected, fluid-only interpolation
+that DualSPHysics and TNL-SPH use for their wall probes. A sensor whose completeness sum_k W_k V_k is
+below ``threshold`` (0.1 of a full support: the sensor is dry or nearly so) reads 0. A face of size
+``face`` is averaged over points spread across it (5 in 2-D, 5 x 5 in 3-D), like a transducer.
+
+The sum runs over all fluid particles (brute force, O(n_sensor n_fluid)), which is cheap for a few
+sensors, exact (no neighbour list) and differentiable.
+"""
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+
+from .kernels import Kernel
+
+
+def face_points(position, normal, face: float, dim: int) -> np.ndarray:
+    """Points averaged over a sensor face of size ``face`` centred at ``position`` (normal ``normal``)."""
+    position = np.asarray(position, float)
+    if face <= 0:
+        return position[None]
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n)
+    offsets = np.linspace(-0.5, 0.5, 5) * face * (4.0 / 5.0)
+    if dim == 2:
+        t = np.array([-n[1], n[0]])
+        return position[None] + offsets[:, None] * t[None]
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    g1, g2 = np.meshgrid(offsets, offsets, indexing="ij")
+    return position[None] + g1.ravel()[:, None] * t1[None] + g2.ravel()[:, None] * t2[None]
+
+
+def make_sensors(sensors, dim: int):
+    """Stack the sensors' sample points: returns (points (m, dim), owner (m,) sensor index, count)."""
+    pts, owner = [], []
+    for k, s in enumerate(sensors):
+        fp = face_points(s.position, s.normal, s.face, dim)
+        pts.append(fp)
+        owner.append(np.full(len(fp), k))
+    if not pts:
+        return np.zeros((0, dim)), np.zeros((0,), int), 0
+    return np.concatenate(pts), np.concatenate(owner), len(sensors)
+
+
+def probe_pressure(points, x, p, kernel: Kernel, h, volume, rho0, accel, threshold=0.1):
+    """Corrected, fluid-only Shepard pressure at ``points`` (m, dim) from fluid x (n, dim), p (n,).
+
+    ``accel`` = g - a (m/s^2), the acceleration of the hydrostatic correction. Returns (m,) in Pa.
+    """
+    d = points[:, None, :] - x[None, :, :]  # X_s - x_k
+    r = jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-30)
+    w = kernel.w(r, h) * volume
+    val = p[None, :] + rho0 * jnp.einsum("mnd,d->mn", d, jnp.asarray(accel, x.dtype))
+    den = jnp.sum(w, axis=1)
+    out = jnp.sum(w * val, axis=1) / jnp.where(den > 0, den, 1.0)
+    return jnp.where(den >= threshold, out, 0.0)
+
+
+def sensor_pressures(sample_points, owner, n_sensors, x, p, kernel, h, volume, rho0, accel, threshold=0.1):
+    """Pressure of each sensor (face-averaged), shape (n_sensors,)."""
+    vals = probe_pressure(sample_points, x, p, kernel, h, volume, rho0, accel, threshold)
+    owner = jnp.asarray(owner)
+    tot = jnp.zeros((n_sensors,), vals.dtype).at[owner].add(vals)
+    cnt = jnp.zeros((n_sensors,), vals.dtype).at[owner].add(1.0)
+    return tot / cnt

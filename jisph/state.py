@@ -1,0 +1,76 @@
+"""State and parameters: pytrees that flow through the jitted step.
+
+``State`` holds what changes from step to step; ``Params`` holds the continuous, differentiable
+parameters (traced: nothing here is baked into compiled code, so ``jax.grad`` with respect to any
+leaf works and a new value does not recompile).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+
+def _pytree(cls):
+    cls = dataclasses.dataclass(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree
+class Params:
+    """Differentiable parameters.
+
+    h_over_dx: smoothing length over particle spacing (1.0 .. ``Config.h_over_dx_max``).
+    marker_scale: marker at X + marker_scale * d * n for a wall particle at depth d with normal n
+        (1 = on the surface, MVMRG; 2 = mirror point, pseudo-Neumann).
+    relaxation_time: tau (s) of the density-invariance term; alpha = (dt / tau)^2 (Asai et al. 2012).
+        Infinite tau gives the divergence-free source only.
+    effects: parameters of the scene's effects, by effect name (e.g. {"laminar_viscosity": {"nu": 1e-6}}).
+    """
+
+    h_over_dx: Any
+    marker_scale: Any
+    relaxation_time: Any
+    effects: dict
+
+    def replace(self, **kw):
+        return dataclasses.replace(self, **kw)
+
+
+@_pytree
+class State:
+    """Particles and solver memory. Fluid arrays have length n_fluid; wall arrays n_wall.
+
+    x, u: fluid positions (m) and velocities (m/s); p: fluid pressure (Pa, the last solution, used as
+    the warm start); p_wall: the wall pressure from the markers (Pa) after the last step; t: time (s);
+    step: step count; nbrs: the jax-md neighbour list over [fluid, wall, marker] points.
+    """
+
+    x: jnp.ndarray
+    u: jnp.ndarray
+    p: jnp.ndarray
+    p_wall: jnp.ndarray
+    t: jnp.ndarray
+    step: jnp.ndarray
+    nbrs: Any
+
+    def replace(self, **kw):
+        return dataclasses.replace(self, **kw)
+
+
+@_pytree
+class Diagnostics:
+    """Per-step numbers returned by the step (stacked over a chunk by ``lax.scan``)."""
+
+    t: jnp.ndarray
+    cg_iterations: jnp.ndarray  # all CG iterations of the step (sweeps included)
+    cg_residual: jnp.ndarray  # relative residual of the last solve
+    max_speed: jnp.ndarray
+    n_surface: jnp.ndarray
+    penetration: jnp.ndarray  # deepest fluid particle behind a wall particle's tangent plane (m), >0 bad
+    overflow: jnp.ndarray  # neighbour-list capacity exceeded
+    finite: jnp.ndarray  # all fluid values finite
+    sensors: Any  # sensor pressures (Pa) or None

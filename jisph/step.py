@@ -1,0 +1,405 @@
+"""The stabilized ISPH projection step (Asai et al. 2012), built from a scene and a static config.
+
+``solver = make_solver(scene, config)`` settles every static choice (kernel, boundary treatment,
+effects, wall particles, time step) and returns ``solver.init(params) -> State`` (outside jit: it
+allocates the neighbour list) and ``solver.step(state, params) -> (state, Diagnostics)``, a pure
+function to be jitted or scanned. The step reads like METHOD.md:
+
+1. wall kinematics and markers; neighbour update (rebuilt only when something moved skin/2);
+2. density, free-surface detection (density ratio AND div r);
+3. predictor u* = u + dt * (sum of the scene's effect accelerations);
+4. pressure Poisson equation, source (rho0/dt) div u* + alpha rho0 (1 - rho/rho_lattice) / dt^2 with
+   alpha = (dt / tau)^2, solved by Jacobi-PCG with warm start; walls by ``mvmrg`` or
+   ``pseudo_neumann`` (below);
+5. corrector u = u* - dt grad p / rho0 with the renormalised gradient;
+6. positions x += dt (u_old + u_new) / 2, then the effects' position corrections (particle shifting).
+
+Walls (see docs/method.md). For a fluid particle i and a wall particle w the wall pressure seen by i is
+a per-pair value p_w^(i). Let H_iw = rho0 (g - a_w).(x_w - x_i) (hydrostatic offset) and
+N_iw = (rho0/dt) ((u^n_i - U_w).n_w) (n_w.(x_w - x_i)) (no-penetration, the wall flux of u*).
+
+* ``mvmrg``: p_w^(i) = p_i + H_iw + N_iw + c_iw. With c = 0 this is the per-pair elimination of the
+  Neumann condition dp/dn = rho0 (g - a).n: p_w cancels from the matrix, which stays the symmetric
+  fluid-fluid operator (CG). ``mvmrg_sweeps`` deferred-correction sweeps then set
+  c_iw = P_w - p_i - H_iw, P_w the marker value on the surface (X_w + s d_w n_w, s = marker_scale),
+  and re-solve; the fixed point is the fully coupled marker system.
+* ``pseudo_neumann``: p_w^(i) = P_w + N_iw with P_w from the mirror marker of the *previous* pressure:
+  the wall values are known (Dirichlet) in the PPE.
+
+P_w is the hydrostatically corrected Shepard value sum_k S_k(X'_w) [p_k + rho0 (g - a_w).(X_w - x_k)]
+(or plain Shepard, ``Config.marker_interpolation``); a dry marker (completeness < dry_threshold) has
+P_w = 0 (and c = 0 under mvmrg).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import operators as ops
+from . import pressure
+from .config import Config, H_OVER_DX_RANGE, time_step
+from .geometry import WallParticles, lattice, wall_particles
+from .kernels import get_kernel
+from .neighbors import make_neighbor_search
+from .scene import Scene
+from .sensors import make_sensors, sensor_pressures
+from .state import Diagnostics, Params, State
+
+
+class Solver(NamedTuple):
+    scene: Scene
+    config: Config
+    dt: float
+    walls: WallParticles
+    init: Callable  # init(params) -> State
+    step: Callable  # step(state, params) -> (State, Diagnostics)
+    default_params: Params
+    neighbor_search: object
+    reallocate: Callable  # reallocate(state, params) -> State with a fresh, larger neighbour list
+    wall_state: Callable  # wall_state(t) -> (x_wall, U_wall, a_wall) (JAX arrays)
+
+
+def default_params(scene: Scene, h_over_dx=1.3, marker_scale=None, relaxation_time=0.01, boundary="mvmrg") -> Params:
+    if marker_scale is None:
+        marker_scale = 1.0 if boundary == "mvmrg" else 2.0
+    return Params(
+        h_over_dx=jnp.asarray(h_over_dx),
+        marker_scale=jnp.asarray(marker_scale),
+        relaxation_time=jnp.asarray(relaxation_time),
+        effects={e.name: {k: jnp.asarray(v) for k, v in e.defaults.items()} for e in scene.effects if e.defaults},
+    )
+
+
+def _lattice_offsets(dim, reach):
+    k = np.arange(-reach, reach + 1)
+    mesh = np.meshgrid(*([k] * dim), indexing="ij")
+    return np.stack([m.ravel() for m in mesh], -1).astype(float)
+
+
+class StepContext:
+    """What effects see during one step. Expensive quantities are computed on first use only, so an
+    effect that is not in the scene costs nothing (it is never traced)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        self._cache = {}
+
+    def _cached(self, key, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    def wall_velocity(self):
+        """u_w from the markers: Shepard fluid velocity u' at X'_w; no-slip 2U - u', slip mirrors the
+        normal part of u' - U only; a dry marker takes U."""
+        return self._cached("wall_velocity", self._wall_velocity)
+
+    def _wall_velocity(self):
+        pm = self.marker_pairs
+        uj = ops.gather(self.u, self.marker_idx_fluid)
+        um, compl = ops.shepard(pm, self.volume, uj)
+        U = self.wall_u
+        if self.config.wall_velocity == "no_slip":
+            uw = 2.0 * U - um
+        else:
+            rel = um - U
+            uw = um - 2.0 * jnp.sum(rel * self.wall_n, -1, keepdims=True) * self.wall_n
+        dry = compl < self.config.dry_threshold
+        return jnp.where(dry[:, None], U, uw)
+
+    def neighbour_velocity(self):
+        """u_j for every fluid-row pair: fluid velocity, or the wall velocity for wall neighbours."""
+        def f():
+            uf = ops.gather(self.u, self.idx_fluid_only)
+            uw = ops.gather(self.wall_velocity(), self.idx_wall_local)
+            return jnp.where(self.is_wall_j[..., None], uw, uf)
+
+        return self._cached("u_j", f)
+
+    def velocity_laplacian(self):
+        return self._cached("lap_u", lambda: ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
+
+    def velocity_gradient(self):
+        def f():
+            duj = self.neighbour_velocity() - self.u[:, None, :]
+            g = jnp.einsum("nk,nka,nkb->nab", self.v_all, duj, self.pf.gradw)  # d u_a / d x_b
+            return jnp.einsum("nab,nbc->nac", g, self.L)
+
+        return self._cached("grad_u", f)
+
+    def concentration_gradient(self):
+        return self.grad_c
+
+    def surface_normal(self):
+        return self.normal_fluid
+
+    def near_surface(self):
+        return self.near_surf
+
+
+def make_solver(scene: Scene, config: Config = Config(), params: Params | None = None) -> Solver:
+    """Build the pure step for ``scene`` under ``config``. ``params`` (defaults if None) sets the h used
+    by the time-step rule and the initial neighbour list."""
+    dim, dx, rho0 = scene.dim, float(scene.dx), float(scene.rho0)
+    if dx <= 0:
+        raise ValueError(f"scene.dx must be positive, got {dx}")
+    kernel = get_kernel(config.kernel, dim)
+    dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
+    if config.dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError("Config.dtype='float64' needs jax x64: call jax.config.update('jax_enable_x64', True) first")
+    params = params or default_params(scene, boundary=config.boundary)
+    h0 = float(params.h_over_dx) * dx
+    lo_h, hi_h = H_OVER_DX_RANGE[0], config.h_over_dx_max
+    if not (lo_h <= float(params.h_over_dx) <= hi_h):
+        raise ValueError(f"h_over_dx = {float(params.h_over_dx)} outside the supported range [{lo_h}, {hi_h}] (Config.h_over_dx_max)")
+
+    # ---- static geometry -------------------------------------------------------------------------
+    layers = config.wall_layers()
+    dlo = np.asarray(scene.domain[0], float) - (layers + 1) * dx
+    dhi = np.asarray(scene.domain[1], float) + (layers + 1) * dx
+    walls = wall_particles(scene.shapes, dx, layers, dlo, dhi, scene.grid_origin)
+    n_f, n_w = scene.n_fluid, len(walls.x)
+    n_pts = n_f + 2 * n_w  # fluid, wall particles, markers
+    volume = dx**dim
+    mass = rho0 * volume
+    gvec = scene.gravity
+    g_mag = float(np.linalg.norm(gvec))
+    visc = scene.effect("laminar_viscosity")
+    nu0 = float(visc.defaults["nu"]) if visc is not None else 0.0
+    dt = float(config.dt) if config.dt is not None else time_step(h0, scene.velocity_scale, config.cfl, nu0, g_mag)
+
+    cutoff = kernel.support * config.h_over_dx_max * dx
+    skin = config.skin * dx
+    search = make_neighbor_search(dlo, dhi, cutoff, skin)
+    offsets = jnp.asarray(_lattice_offsets(dim, int(math.ceil(kernel.support * config.h_over_dx_max)) + 1) * dx, dtype)
+
+    xw0 = jnp.asarray(walls.x, dtype)
+    dw = jnp.asarray(walls.depth, dtype)
+    nw = jnp.asarray(walls.normal, dtype)
+    body = jnp.asarray(walls.body)
+    moving = [b.motion for b in scene.bodies]
+    any_moving = any(m is not None for m in moving)
+    g_j = jnp.asarray(gvec, dtype)
+    div_r_thr = config.div_r_threshold(dim)
+    beta = config.surface_density_ratio
+    mvmrg = config.boundary == "mvmrg"
+    corrected = config.marker_interpolation == "corrected"
+    sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
+    sample_pts = jnp.asarray(sample_pts, dtype)
+    predictor_effects = [e for e in scene.effects if e.accelerate is not None]
+    shift_effects = [e for e in scene.effects if e.shift is not None]
+
+    def wall_state(t):
+        """Wall particle positions, velocities and accelerations at time t."""
+        if not any_moving:
+            z = jnp.zeros_like(xw0)
+            return xw0, z, z
+        offs, vels, accs = [], [], []
+        for m in moving:
+            if m is None:
+                z = jnp.zeros((dim,), dtype)
+                offs.append(z), vels.append(z), accs.append(z)
+            else:
+                o, v, a = m(t)
+                offs.append(jnp.asarray(o, dtype)), vels.append(jnp.asarray(v, dtype)), accs.append(jnp.asarray(a, dtype))
+        offs, vels, accs = jnp.stack(offs), jnp.stack(vels), jnp.stack(accs)
+        return xw0 + offs[body], vels[body], accs[body]
+
+    def markers(xw, prm):
+        return xw + prm.marker_scale * dw[:, None] * nw
+
+    def points(x, t, prm):
+        xw, uw, aw = wall_state(t)
+        return jnp.concatenate([x, xw, markers(xw, prm)], axis=0), (xw, uw, aw)
+
+    # ---- the step --------------------------------------------------------------------------------
+    def step(state: State, prm: Params):
+        h = prm.h_over_dx * dx
+        x, u, t = state.x, state.u, state.t
+        pts, (xw, uw, aw) = points(x, t, prm)
+        xm = pts[n_f + n_w :]
+        nbrs = search.update(pts, state.nbrs)
+        idx = nbrs.idx
+        idx_f, idx_m = idx[:n_f], idx[n_f + n_w :]
+
+        # kinds of neighbours of the fluid rows
+        is_fluid_j = idx_f < n_f
+        is_wall_j = (idx_f >= n_f) & (idx_f < n_f + n_w)
+        pf = ops.pairs(x, pts, idx_f, kernel, h, valid=is_fluid_j | is_wall_j)
+        pm = ops.pairs(xm, pts, idx_m, kernel, h, valid=idx_m < n_f)
+        idx_fluid_only = jnp.where(is_fluid_j, idx_f, n_f)  # gathers from fluid arrays
+        idx_wall_local = jnp.where(is_wall_j, idx_f - n_f, n_w)  # gathers from wall arrays
+        idx_m_fluid = jnp.where(idx_m < n_f, idx_m, n_f)
+        v_all = jnp.where(pf.mask, volume, 0.0).astype(dtype)
+        v_fluid = jnp.where(pf.mask & is_fluid_j, volume, 0.0).astype(dtype)
+        v_wall = v_all - v_fluid
+        vm = jnp.where(pm.mask, volume, 0.0).astype(dtype)
+
+        # 2. density and the free surface
+        w0 = kernel.w(jnp.zeros((), dtype), h)
+        rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
+        rho = ops.density(pf, jnp.where(pf.mask, mass, 0.0), mass, w0)
+        ratio = rho / rho_lattice
+        div_r = ops.position_divergence(pf, v_all)
+        surface = (ratio < beta) & (div_r < div_r_thr)
+        # the free-surface normal from the concentration gradient over fluid AND wall particles: in a
+        # wall corner the walls fill the support sideways and the normal stays vertical
+        grad_c = ops.concentration_gradient(pf, v_all)
+        normal_fluid = -grad_c / jnp.sqrt(jnp.sum(grad_c**2, -1, keepdims=True) + (1e-6 / dx) ** 2)
+        near_surf = surface | ops.max_over_neighbors(pf, ops.gather(surface, idx_fluid_only) & is_fluid_j)
+        L = ops.renormalisation(pf, v_all)
+        a_all = 2.0 * v_all * pf.f  # a_ij = 4 m F / (rho_i + rho_j) with rho = rho0
+        a_f = jnp.where(is_fluid_j, a_all, 0.0)
+        a_w = a_all - a_f
+
+        # pair data for wall neighbours
+        n_pair = ops.gather(nw, idx_wall_local)  # (n_f, K, dim)
+        uw_pair = ops.gather(uw, idx_wall_local)
+        aw_pair = ops.gather(aw, idx_wall_local)
+        xw_minus_xi = -pf.xij
+        hydro = rho0 * jnp.sum((g_j - aw_pair) * xw_minus_xi, -1)  # H_iw
+
+        # 3. predictor
+        ctx = StepContext(
+            config=config, dtype=dtype, dx=dx, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
+            volume=volume, marker_pairs=pm, marker_idx_fluid=idx_m_fluid, wall_u=uw, wall_n=nw,
+            idx_fluid_only=idx_fluid_only, idx_wall_local=idx_wall_local, is_wall_j=is_wall_j,
+            normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c,
+        )
+        acc = jnp.zeros_like(u)
+        for e in predictor_effects:
+            acc = acc + e.accelerate(ctx, prm.effects.get(e.name, {}))
+        u_star = u + dt * acc
+
+        # 4. pressure Poisson equation
+        u_star_j = ops.gather(u_star, idx_fluid_only)
+        div_star = jnp.sum(v_fluid * jnp.sum((u_star_j - u_star[:, None, :]) * pf.gradw, -1), axis=1)
+        alpha = (dt / prm.relaxation_time) ** 2
+        source = (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
+        # u^n, not u*: the body-force part of u* is already in H_iw (dp/dn = (rho0/dt)(u* - U^{n+1}).n)
+        ui_rel = u[:, None, :] - uw_pair
+        no_pen = (rho0 / dt) * jnp.sum(ui_rel * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
+        g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
+        p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)
+        interior = ~surface
+        interior_j = ops.gather(interior, idx_fluid_only) & is_fluid_j
+        surface_j = ops.gather(surface, idx_fluid_only) & is_fluid_j
+        p_surf_j = ops.gather(p_surf, idx_fluid_only)
+        diag_f = jnp.sum(a_f, axis=1)
+        diag = diag_f + (jnp.sum(a_w, axis=1) if not mvmrg else 0.0)
+        diag = diag + 1e-6 * jnp.sum(a_all, axis=1)  # keeps rows with only wall neighbours regular
+        diag = jnp.where(interior, diag, jnp.maximum(diag, 1e-30))
+        rhs_fixed = -source + jnp.sum(a_f * jnp.where(surface_j, p_surf_j, 0.0), axis=1)
+
+        def matvec(pv):
+            pj = ops.gather(pv, idx_fluid_only)
+            off = jnp.sum(a_f * jnp.where(interior_j, pj, 0.0), axis=1)
+            return jnp.where(interior, diag * pv - off, diag * pv)
+
+        def marker_values(p_fluid):
+            pk = ops.gather(p_fluid, idx_m_fluid)
+            acc_w = (g_j - aw)[:, None, :]
+            if corrected:
+                # X_w - x_k = (X_m - x_k) + (X_w - X_m) = xij_m - s d n
+                xw_xk = pm.xij - (prm.marker_scale * dw)[:, None, None] * nw[:, None, :]
+                vals = pk + rho0 * jnp.sum(acc_w * xw_xk, -1)
+                pw, compl = ops.shepard(pm, vm, vals)
+            else:
+                pw, compl = ops.shepard(pm, vm, pk)
+                pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
+            dry = compl < config.dry_threshold
+            return jnp.where(dry, 0.0, pw), dry
+
+        def solve(rhs, p0):
+            b = jnp.where(interior, rhs, diag * p_surf)
+            return pressure.solve(matvec, b, p0, diag, tol=config.cg_tol, maxiter=config.cg_maxiter)
+
+        p0 = jnp.where(interior, state.p, p_surf)
+        if mvmrg:
+            corr = jnp.zeros_like(a_w)
+            rhs = rhs_fixed + jnp.sum(a_w * (hydro + no_pen), axis=1)
+            p, info = solve(rhs, p0)
+            iters = info.iterations
+            for _ in range(config.mvmrg_sweeps):
+                pw, dry = marker_values(p)
+                pw_pair = ops.gather(pw, idx_wall_local)
+                dry_pair = ops.gather(dry, idx_wall_local)
+                c_new = jnp.where(dry_pair | ~is_wall_j, 0.0, pw_pair - p[:, None] - hydro)
+                corr = config.sweep_relaxation * c_new + (1.0 - config.sweep_relaxation) * corr
+                p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p)
+                iters = iters + info.iterations
+            p_wall_pair = p[:, None] + hydro + no_pen + corr
+        else:
+            pw_old, _ = marker_values(state.p)
+            pw_pair = ops.gather(pw_old, idx_wall_local)
+            p_wall_pair = pw_pair + no_pen
+            rhs = rhs_fixed + jnp.sum(a_w * p_wall_pair, axis=1)
+            p, info = solve(rhs, p0)
+            iters = info.iterations
+
+        # 5. corrector with the renormalised gradient (fluid and per-pair wall pressures)
+        pj = jnp.where(is_wall_j, p_wall_pair, ops.gather(p, idx_fluid_only))
+        grad_p = ops.gradient(pf, v_all, p, pj, L)
+        u_new = u_star - dt * grad_p / rho0
+
+        # 6. positions and position corrections
+        x_new = x + 0.5 * dt * (u + u_new)
+        for e in shift_effects:
+            x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
+
+        p_wall, _ = marker_values(p)
+        t_new = t + dt
+
+        # diagnostics
+        surf_pt = xw + dw[:, None] * nw
+        sp_pair = ops.gather(surf_pt, idx_wall_local)
+        depth_behind = -jnp.sum(n_pair * (x[:, None, :] - sp_pair), -1)  # > 0: behind the wall plane
+        r_wall = jnp.where(is_wall_j & pf.mask, pf.r, jnp.inf)
+        nearest = jnp.argmin(r_wall, axis=1)
+        has_wall = jnp.isfinite(jnp.min(r_wall, axis=1))
+        pen = jnp.where(has_wall, jnp.take_along_axis(depth_behind, nearest[:, None], 1)[:, 0], -jnp.inf)
+        finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(p))
+        if n_sensors:
+            sens = sensor_pressures(sample_pts, sample_owner, n_sensors, x_new, p, kernel, h, volume, rho0, g_j)
+        else:
+            sens = None
+        diag_out = Diagnostics(
+            t=t_new,
+            cg_iterations=iters,
+            cg_residual=info.residual,
+            max_speed=jnp.sqrt(jnp.max(jnp.sum(u_new**2, -1))),
+            n_surface=jnp.sum(surface),
+            penetration=jnp.max(pen),
+            overflow=nbrs.did_buffer_overflow,
+            finite=finite,
+            sensors=sens,
+        )
+        new = State(x=x_new, u=u_new, p=p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs)
+        return new, diag_out
+
+    def init(prm: Params | None = None, extra_capacity: int = 0) -> State:
+        prm = prm or params
+        x = jnp.asarray(scene.fluid_x, dtype)
+        t0 = jnp.zeros((), dtype)
+        pts, _ = points(x, t0, prm)
+        nbrs = search.allocate(pts, extra_capacity=extra_capacity)
+        return State(
+            x=x,
+            u=jnp.asarray(scene.fluid_u, dtype),
+            p=jnp.asarray(scene.fluid_p, dtype),
+            p_wall=jnp.zeros((n_w,), dtype),
+            t=t0,
+            step=jnp.zeros((), jnp.int32),
+            nbrs=nbrs,
+        )
+
+    def reallocate(state: State, prm: Params, extra_capacity: int = 8) -> State:
+        pts, _ = points(state.x, state.t, prm)
+        nbrs = search.allocate(pts, extra_capacity=extra_capacity)
+        return state.replace(nbrs=nbrs)
+
+    return Solver(scene, config, dt, walls, init, step, params, search, reallocate, wall_state)
