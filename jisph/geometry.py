@@ -223,12 +223,13 @@ class Sphere(Shape):
 
 class WallParticles(NamedTuple):
     """Wall particles at rest (t = 0): positions, depth d below the true surface, surface normal n,
-    and the index of the body each belongs to."""
+    the index of the body each belongs to, and the volume of solid each one stands for."""
 
     x: np.ndarray  # (n, dim)
     depth: np.ndarray  # (n,)
     normal: np.ndarray  # (n, dim)
     body: np.ndarray  # (n,) int
+    volume: np.ndarray  # (n,) m^dim
 
 
 def lattice(lo, hi, dx, origin=None):
@@ -255,17 +256,62 @@ def wall_particles(shapes: Sequence[Shape], dx: float, layers: int, lo, hi, grid
     best_phi = np.full(len(pts), np.inf)
     best_n = np.zeros_like(pts)
     best_b = np.full(len(pts), -1)
+    phi_min = np.full(len(pts), np.inf)
     depth_max = layers * dx
     for b, s in enumerate(shapes):
         phi, n = s.distance(pts)
+        phi_min = np.minimum(phi_min, phi)
         take = (phi < 0) & (-phi < np.abs(best_phi))
         best_phi = np.where(take, phi, best_phi)
         best_n = np.where(take[:, None], n, best_n)
         best_b = np.where(take, b, best_b)
     keep = (best_b >= 0) & (-best_phi <= depth_max + 1e-9)
-    # a point that is inside one solid but in the fluid region of none is a wall particle; drop grid
-    # points that are inside a solid only because of a shape that has no surface near (none here)
-    return WallParticles(pts[keep], -best_phi[keep], best_n[keep], best_b[keep].astype(np.int32))
+    xw = pts[keep]
+    vol = solid_volumes(shapes, pts, phi_min, keep, dx)
+    return WallParticles(xw, -best_phi[keep], best_n[keep], best_b[keep].astype(np.int32), vol)
+
+
+def _in_solid(shapes, pts):
+    inside = np.zeros(len(pts), bool)
+    for s in shapes:
+        inside |= s.distance(pts)[0] < 0
+    return inside
+
+
+def solid_volumes(shapes, pts, phi, keep, dx, sub=None):
+    """Volume of solid each wall particle stands for, so that kernel sums over wall particles see the
+    true surface, not the grid's staircase.
+
+    Each grid cell's solid fraction f is measured by sub^dim samples. A wall particle keeps the solid
+    part of its own cell (f dx^dim: < dx^dim when the surface cuts its cell); the solid part of a cell
+    whose centre lies in the fluid goes to the nearest wall particle. On a plane the surface passes at
+    depth d of the top layer: the top layer then stands for a slab of thickness d + dx/2 (0.5..1.5 dx),
+    exactly the solid between the surface and the next layer.
+    """
+    dim = pts.shape[1]
+    sub = sub or (10 if dim == 2 else 6)
+    xw = pts[keep]
+    vol = np.full(len(xw), dx**dim)
+    near = np.abs(phi) < 0.5 * np.sqrt(dim) * dx + 1e-12  # cells the surface may cut
+    g = (np.arange(sub) + 0.5) / sub - 0.5
+    offs = np.stack([m.ravel() for m in np.meshgrid(*([g] * dim), indexing="ij")], -1) * dx
+    cand = np.nonzero(near & (keep | (phi >= 0)))[0]
+    if len(cand) == 0:
+        return vol
+    samples = (pts[cand][:, None, :] + offs[None]).reshape(-1, dim)
+    frac = _in_solid(shapes, samples).reshape(len(cand), -1).mean(1)
+    wall_index = -np.ones(len(pts), int)
+    wall_index[np.nonzero(keep)[0]] = np.arange(len(xw))
+    own = wall_index[cand] >= 0
+    vol[wall_index[cand[own]]] = frac[own] * dx**dim
+    give = (~own) & (frac > 0)
+    donors = cand[give]
+    for start in range(0, len(donors), 512):
+        d = donors[start : start + 512]
+        dist = np.linalg.norm(pts[d][:, None, :] - xw[None], axis=-1)
+        nearest = np.argmin(dist, axis=1)
+        np.add.at(vol, nearest, frac[give][start : start + 512] * dx**dim)
+    return vol
 
 
 def fluid_clearance(shapes: Sequence[Shape], points) -> np.ndarray:

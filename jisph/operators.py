@@ -143,7 +143,9 @@ def mls_linear(p: Pairs, vj, fj, ridge=1e-6):
     Returns (value, completeness).
     """
     dim = p.xij.shape[-1]
-    basis = jnp.concatenate([jnp.ones(p.r.shape + (1,), p.xij.dtype), -p.xij], axis=-1)  # (n,K,1+dim)
+    # the linear basis scaled by the support radius, so the moment matrix is well conditioned
+    scale = jnp.maximum(jnp.max(jnp.where(p.mask, p.r, 0.0)), 1e-30)
+    basis = jnp.concatenate([jnp.ones(p.r.shape + (1,), p.xij.dtype), -p.xij / scale], axis=-1)  # (n,K,1+dim)
     wv = p.w * vj
     m = jnp.einsum("nk,nka,nkb->nab", wv, basis, basis)
     m = m + ridge * jnp.eye(dim + 1, dtype=m.dtype) * jnp.maximum(jnp.trace(m, axis1=1, axis2=2), 1e-30)[:, None, None] / (dim + 1)

@@ -35,8 +35,8 @@ def hydrostatic_tank(
 ) -> Scene:
     """Still water of ``depth`` (m) in a tank ``width`` (x) by ``breadth`` (z, 3-D) (paper §3.1).
 
-    ``offset``: the floor and the left wall lie ``offset * dx`` off the wall particles' grid (an
-    "incompatible" surface). ``slope_deg``: the right wall leans outward at this angle from the
+    ``offset``: the whole tank is shifted by ``offset * dx`` off the wall particles' grid, so no wall
+    surface lies half a spacing from a wall-particle layer (an "incompatible" surface). ``slope_deg``: the right wall leans outward at this angle from the
     horizontal (2-D only; None = vertical). Sensor "bottom" at the middle of the floor.
     """
     if dx <= 0 or depth <= 0 or width <= 0:
@@ -49,21 +49,21 @@ def hydrostatic_tank(
         if dim != 2:
             raise ValueError("hydrostatic_tank: slope_deg is supported in 2-D only")
         run = height / math.tan(math.radians(slope_deg))
-        verts = ((o, o), (width, o), (width + run, o + height), (o, o + height))
+        verts = ((o, o), (width + o, o), (width + o + run, o + height), (o, o + height))
         shape = Polygon(verts, solid_inside=False, thickness=0.0, open_edges=(2,))
-        x_hi = width + run
+        x_hi = width + o + run
     else:
         lo = (o,) * dim
-        hi = (width, o + height) + ((breadth,) if dim == 3 else ())
+        hi = (width + o, o + height) + ((breadth + o,) if dim == 3 else ())
         shape = Tank(lo, hi, thickness=0.0)
-        x_hi = width
+        x_hi = width + o
     shapes = [shape]
     f_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
-    f_hi = np.array((x_hi, o + depth) + ((breadth,) if dim == 3 else ()))
+    f_hi = np.array((x_hi, o + depth) + ((breadth + o,) if dim == 3 else ()))
     x = _fill(shapes, f_lo, f_hi, dx)
     y_top = o + depth
     p = rho0 * G * (y_top - x[:, 1])
-    mid = [0.5 * (o + width), o] + ([0.5 * (o + breadth)] if dim == 3 else [])
+    mid = [o + 0.5 * width, o] + ([o + 0.5 * breadth] if dim == 3 else [])
     nrm = [0.0, 1.0] + ([0.0] if dim == 3 else [])
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
     if nu > 0:
@@ -71,7 +71,7 @@ def hydrostatic_tank(
     if shifting > 0:
         effs.append(fx.particle_shifting(shifting))
     dom_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
-    dom_hi = np.array((x_hi, o + height) + ((breadth,) if dim == 3 else ()))
+    dom_hi = np.array((x_hi, o + height) + ((breadth + o,) if dim == 3 else ()))
     return Scene(
         name="hydrostatic",
         dim=dim,

@@ -96,12 +96,16 @@ class StepContext:
     def wall_velocity(self):
         """u_w from the markers: Shepard fluid velocity u' at X'_w; no-slip 2U - u', slip mirrors the
         normal part of u' - U only; a dry marker takes U."""
-        return self._cached("wall_velocity", self._wall_velocity)
+
+        def f():
+            with jax.named_scope("wall_velocity"):
+                return self._wall_velocity()
+
+        return self._cached("wall_velocity", f)
 
     def _wall_velocity(self):
-        pm = self.marker_pairs
-        uj = ops.gather(self.u, self.marker_idx_fluid)
-        um, compl = ops.shepard(pm, self.volume, uj)
+        compl = self.marker_completeness
+        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / jnp.maximum(compl, 1e-30)[:, None]
         U = self.wall_u
         if self.config.wall_velocity == "no_slip":
             uw = 2.0 * U - um
@@ -163,7 +167,6 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     dhi = np.asarray(scene.domain[1], float) + (layers + 1) * dx
     walls = wall_particles(scene.shapes, dx, layers, dlo, dhi, scene.grid_origin)
     n_f, n_w = scene.n_fluid, len(walls.x)
-    n_pts = n_f + 2 * n_w  # fluid, wall particles, markers
     volume = dx**dim
     mass = rho0 * volume
     gvec = scene.gravity
@@ -181,6 +184,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     dw = jnp.asarray(walls.depth, dtype)
     nw = jnp.asarray(walls.normal, dtype)
     body = jnp.asarray(walls.body)
+    vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
     any_moving = any(m is not None for m in moving)
     g_j = jnp.asarray(gvec, dtype)
@@ -214,35 +218,30 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
     def points(x, t, prm):
         xw, uw, aw = wall_state(t)
-        return jnp.concatenate([x, xw, markers(xw, prm)], axis=0), (xw, uw, aw)
+        return jnp.concatenate([x, xw], axis=0), (xw, uw, aw, markers(xw, prm))
 
     # ---- the step --------------------------------------------------------------------------------
     def step(state: State, prm: Params):
         h = prm.h_over_dx * dx
         x, u, t = state.x, state.u, state.t
-        pts, (xw, uw, aw) = points(x, t, prm)
-        xm = pts[n_f + n_w :]
+        pts, (xw, uw, aw, xm) = points(x, t, prm)
         nbrs = search.update(pts, state.nbrs)
-        idx = nbrs.idx
-        idx_f, idx_m = idx[:n_f], idx[n_f + n_w :]
+        idx_f = nbrs.idx[:n_f]
 
         # kinds of neighbours of the fluid rows
         is_fluid_j = idx_f < n_f
         is_wall_j = (idx_f >= n_f) & (idx_f < n_f + n_w)
         pf = ops.pairs(x, pts, idx_f, kernel, h, valid=is_fluid_j | is_wall_j)
-        pm = ops.pairs(xm, pts, idx_m, kernel, h, valid=idx_m < n_f)
         idx_fluid_only = jnp.where(is_fluid_j, idx_f, n_f)  # gathers from fluid arrays
         idx_wall_local = jnp.where(is_wall_j, idx_f - n_f, n_w)  # gathers from wall arrays
-        idx_m_fluid = jnp.where(idx_m < n_f, idx_m, n_f)
-        v_all = jnp.where(pf.mask, volume, 0.0).astype(dtype)
+        # volumes: dx^dim for fluid, the solid volume each wall particle stands for (see geometry)
         v_fluid = jnp.where(pf.mask & is_fluid_j, volume, 0.0).astype(dtype)
-        v_wall = v_all - v_fluid
-        vm = jnp.where(pm.mask, volume, 0.0).astype(dtype)
+        v_all = v_fluid + jnp.where(pf.mask & is_wall_j, ops.gather(vol_w, idx_wall_local), 0.0)
 
         # 2. density and the free surface
         w0 = kernel.w(jnp.zeros((), dtype), h)
         rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
-        rho = ops.density(pf, jnp.where(pf.mask, mass, 0.0), mass, w0)
+        rho = ops.density(pf, rho0 * v_all, mass, w0)
         ratio = rho / rho_lattice
         div_r = ops.position_divergence(pf, v_all)
         surface = (ratio < beta) & (div_r < div_r_thr)
@@ -263,16 +262,30 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         xw_minus_xi = -pf.xij
         hydro = rho0 * jnp.sum((g_j - aw_pair) * xw_minus_xi, -1)  # H_iw
 
+        # markers: the fluid seen by the marker of wall w are the fluid rows that list w as a
+        # neighbour (within cutoff + skin of X_w); their kernel weights at X'_w are scattered to w.
+        # This keeps markers out of the neighbour list (in 3-D corners many markers coincide).
+        d_m = ops.gather(xm, idx_wall_local) - x[:, None, :]
+        r_m = jnp.sqrt(jnp.sum(d_m**2, -1) + (1e-6 * dx) ** 2)
+        w_m = jnp.where(is_wall_j, kernel.w(r_m, h), 0.0) * volume
+
+        def to_walls(pair_values):
+            flat = pair_values.reshape((-1,) + pair_values.shape[2:])
+            return jax.ops.segment_sum(flat, idx_wall_local.reshape(-1), num_segments=n_w + 1)[:n_w]
+
+        compl_m = to_walls(w_m)
+
         # 3. predictor
         ctx = StepContext(
             config=config, dtype=dtype, dx=dx, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
-            volume=volume, marker_pairs=pm, marker_idx_fluid=idx_m_fluid, wall_u=uw, wall_n=nw,
+            volume=volume, marker_weight=w_m, marker_completeness=compl_m, to_walls=to_walls, wall_u=uw, wall_n=nw,
             idx_fluid_only=idx_fluid_only, idx_wall_local=idx_wall_local, is_wall_j=is_wall_j,
             normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c,
         )
         acc = jnp.zeros_like(u)
         for e in predictor_effects:
-            acc = acc + e.accelerate(ctx, prm.effects.get(e.name, {}))
+            with jax.named_scope(e.name):  # names the effect's ops in the compiled step (tests read it)
+                acc = acc + e.accelerate(ctx, prm.effects.get(e.name, {}))
         u_star = u + dt * acc
 
         # 4. pressure Poisson equation
@@ -301,17 +314,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             return jnp.where(interior, diag * pv - off, diag * pv)
 
         def marker_values(p_fluid):
-            pk = ops.gather(p_fluid, idx_m_fluid)
-            acc_w = (g_j - aw)[:, None, :]
-            if corrected:
-                # X_w - x_k = (X_m - x_k) + (X_w - X_m) = xij_m - s d n
-                xw_xk = pm.xij - (prm.marker_scale * dw)[:, None, None] * nw[:, None, :]
-                vals = pk + rho0 * jnp.sum(acc_w * xw_xk, -1)
-                pw, compl = ops.shepard(pm, vm, vals)
+            if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
+                num = to_walls(w_m * (p_fluid[:, None] + hydro))
+                pw = num / jnp.maximum(compl_m, 1e-30)
             else:
-                pw, compl = ops.shepard(pm, vm, pk)
+                pw = to_walls(w_m * p_fluid[:, None]) / jnp.maximum(compl_m, 1e-30)
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
-            dry = compl < config.dry_threshold
+            dry = compl_m < config.dry_threshold
             return jnp.where(dry, 0.0, pw), dry
 
         def solve(rhs, p0):
@@ -349,7 +358,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # 6. positions and position corrections
         x_new = x + 0.5 * dt * (u + u_new)
         for e in shift_effects:
-            x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
+            with jax.named_scope(e.name):
+                x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
 
         p_wall, _ = marker_values(p)
         t_new = t + dt

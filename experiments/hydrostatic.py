@@ -1,0 +1,134 @@
+"""Hydrostatic tank (seed paper §3.1): pressure against depth for both wall treatments.
+
+    python experiments/hydrostatic.py            # all cases: 2-D, incompatible, sloped, 3-D
+    python experiments/hydrostatic.py --cases 2d --t-end 1.2
+
+For each case and boundary treatment it runs the still tank until it has settled, then prints the
+bottom measuring point (mean over the last 0.2 s) against rho g H (H the physical depth) and against
+rho g (H - dx/2) (the top particle centres), the pressure RMS error over all fluid particles, the
+largest speed over the last 0.2 s, whether any fluid particle is inside a solid (exact signed
+distance, every output), steps per second and mean CG iterations per step. Writes
+results/hydrostatic/{summary.md, summary.json, pressure_<case>.png}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+import jisph
+from jisph.geometry import fluid_clearance
+
+CASES = {
+    "2d": dict(dim=2),
+    "2d_incompatible": dict(dim=2, offset=0.3),
+    "2d_sloped": dict(dim=2, offset=0.3, slope_deg=60.0),
+    "3d": dict(dim=3),
+}
+
+
+def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01):
+    scene = jisph.scenes.hydrostatic_tank(dx=dx, **scene_kw)
+    config = jisph.Config(boundary=boundary)
+    params = jisph.default_params(scene, boundary=boundary)
+    solver = jisph.make_solver(scene, config, params)
+    state = solver.init(params)
+    n_steps = int(math.ceil(t_end / solver.dt))
+    # compile once, outside the timing
+    run_chunk = jisph.run.make_chunk(solver.step, chunk)
+    run_chunk(state, params)[0].x.block_until_ready()
+    t0 = time.perf_counter()
+    state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk)
+    wall = time.perf_counter() - t0
+    H = scene.info["depth"]
+    rho_g_h = scene.rho0 * 9.81 * H
+    t = hist.array("t")
+    last = t >= t[-1] - 0.2
+    bottom = hist.array("sensors")[:, 0]
+    p_mean = float(bottom[last].mean())
+    x, p = np.asarray(state.x), np.asarray(state.p)
+    y_top = scene.info["surface_y"]
+    ref = scene.rho0 * 9.81 * (y_top - x[:, 1])
+    inside = [int(np.sum(fluid_clearance(scene.shapes, s["x"]) < 0)) for s in hist.snapshots]
+    return dict(
+        scene=scene, state=state,
+        n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), dt=solver.dt, steps=len(t), t_end=float(t[-1]),
+        bottom_mean_pa=p_mean,
+        bottom_err_physical=p_mean / rho_g_h - 1.0,
+        bottom_err_top_centres=p_mean / (scene.rho0 * 9.81 * (H - 0.5 * dx)) - 1.0,
+        rms_err=float(np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h),
+        max_speed_last=float(hist.array("max_speed")[last].max()),
+        speed_limit=0.01 * math.sqrt(9.81 * H),
+        particles_inside_solid=max(inside),
+        steps_per_s=len(t) / wall, wall_s=wall,
+        mean_cg=float(hist.array("cg_iterations").mean()),
+        max_cg_residual=float(hist.array("cg_residual").max()),
+    )
+
+
+def plot(case, results, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4.5), sharey=True)
+    for ax, (boundary, r) in zip(np.atleast_1d(axes), results.items()):
+        sc, st = r["scene"], r["state"]
+        x, p = np.asarray(st.x), np.asarray(st.p)
+        depth = sc.info["surface_y"] - x[:, 1]
+        ax.plot(p / 1000, depth, ".", ms=2, alpha=0.5, label="particles")
+        d = np.linspace(0, sc.info["depth"], 10)
+        ax.plot(sc.rho0 * 9.81 * d / 1000, d, "k-", lw=1, label=r"$\rho g (H - y)$")
+        ax.set_title(f"{case}: {boundary}\nbottom {100 * r['bottom_err_physical']:+.2f} %, RMS {100 * r['rms_err']:.2f} %")
+        ax.set_xlabel("pressure (kPa)")
+        ax.legend(loc="lower left")
+    np.atleast_1d(axes)[0].set_ylabel("depth H - y (m)")
+    np.atleast_1d(axes)[0].invert_yaxis()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, f"pressure_{case}.png"), dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--boundaries", nargs="*", default=["mvmrg", "pseudo_neumann"])
+    ap.add_argument("--t-end", type=float, default=1.2, help="simulated time (s), >= 1 s to settle")
+    ap.add_argument("--dx", type=float, default=0.01)
+    ap.add_argument("--out", default="results/hydrostatic")
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    rows = []
+    for case in a.cases:
+        results = {}
+        for b in a.boundaries:
+            r = run_case(CASES[case], b, a.t_end, dx=a.dx)
+            results[b] = r
+            row = {k: v for k, v in r.items() if k not in ("scene", "state")}
+            row.update(case=case, boundary=b)
+            rows.append(row)
+            print(f"{case:16s} {b:15s} bottom {100 * r['bottom_err_physical']:+7.3f} % (vs top centres "
+                  f"{100 * r['bottom_err_top_centres']:+7.3f} %)  RMS {100 * r['rms_err']:6.3f} %  "
+                  f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
+                  f"{r['steps_per_s']:6.1f} steps/s  CG {r['mean_cg']:5.1f} it/step  "
+                  f"N {r['n_fluid']}+{r['n_wall']}", flush=True)
+        plot(case, results, a.out)
+    with open(os.path.join(a.out, "summary.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+    with open(os.path.join(a.out, "summary.md"), "w") as f:
+        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
+        f.write("|---|---|---|---|---|---|---|---|---|\n")
+        for r in rows:
+            f.write(f"| {r['case']} | {r['boundary']} | {100 * r['bottom_err_physical']:+.3f} % | "
+                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
+                    f"{r['particles_inside_solid']} | {r['steps_per_s']:.1f} | {r['mean_cg']:.1f} |\n")
+    print(f"wrote {a.out}/summary.md")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,50 @@
+import math
+
+import numpy as np
+
+from jisph.geometry import Polygon, Sphere, Tank, lattice, wall_particles
+
+DX = 0.01
+
+
+def test_sloped_wall_distance_and_normal_against_the_plane():
+    ang = math.radians(60)
+    run = 0.3 / math.tan(ang)
+    poly = Polygon(((0, 0), (0.4, 0), (0.4 + run, 0.3), (0, 0.3)), solid_inside=False, open_edges=(2,))
+    # the sloped edge: through (0.4, 0) with inward (fluid-side) normal n
+    n = np.array([-math.sin(ang), math.cos(ang)])
+    t = np.array([math.cos(ang), math.sin(ang)])
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.05, 0.3, 50)
+    off = rng.uniform(-0.03, 0.03, 50)
+    pts = np.array([0.4, 0.0]) + s[:, None] * t + off[:, None] * n
+    phi, nrm = poly.distance(pts)
+    np.testing.assert_allclose(phi, off, atol=1e-12)
+    np.testing.assert_allclose(nrm, np.broadcast_to(n, nrm.shape), atol=1e-9)
+
+
+def test_tank_and_sphere_distances():
+    tank = Tank((0.0, 0.0), (0.4, 0.3), 0.0)
+    phi, n = tank.distance(np.array([[0.2, -0.013], [-0.003, -0.004], [0.1, 0.05]]))
+    np.testing.assert_allclose(phi, [-0.013, -0.005, 0.05])
+    np.testing.assert_allclose(n[0], [0, 1]) and np.testing.assert_allclose(n[1], [0.6, 0.8])
+    sph = Sphere((0.0, 0.0, 0.0), 0.1)
+    p = np.array([[0.0, 0.05, 0.0], [0.3, 0.0, 0.4]])
+    phi, n = sph.distance(p)
+    np.testing.assert_allclose(phi, [-0.05, 0.4])
+    np.testing.assert_allclose(n[1], [0.6, 0.0, 0.8])
+
+
+def test_wall_particles_depth_normal_and_volume_on_an_offset_floor():
+    off = 0.3 * DX
+    tank = Tank((off, off), (0.4 + off, 0.3), 0.0)
+    w = wall_particles([tank], DX, 3, np.array([-0.05, -0.05]), np.array([0.45, 0.3]))
+    mid = np.abs(w.x[:, 0] - 0.2) < 0.4 * DX
+    depths = np.sort(w.depth[mid])
+    np.testing.assert_allclose(depths, (np.arange(3) + 0.8) * DX, atol=1e-12)
+    np.testing.assert_allclose(w.normal[mid], np.broadcast_to([0.0, 1.0], w.normal[mid].shape))
+    top = mid & (w.depth < DX)
+    # the top layer stands for the slab between the surface and the next layer: d + dx/2 = 1.3 dx
+    np.testing.assert_allclose(w.volume[top], 1.3 * DX * DX, rtol=1e-9)
+    # no wall particle deeper than the layers asked for, none in the fluid
+    assert w.depth.max() <= 3 * DX + 1e-12 and w.depth.min() > 0
