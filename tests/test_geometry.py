@@ -39,7 +39,7 @@ def test_wall_particles_depth_normal_and_volume_on_an_offset_floor():
     off = 0.3 * DX
     tank = Tank((off, off), (0.4 + off, 0.3), 0.0)
     w = wall_particles([tank], DX, 3, np.array([-0.05, -0.05]), np.array([0.45, 0.3]))
-    mid = np.abs(w.x[:, 0] - 0.2) < 0.4 * DX
+    mid = np.abs(w.x[:, 0] - 0.205) < 0.4 * DX  # one grid column in the middle of the floor
     depths = np.sort(w.depth[mid])
     np.testing.assert_allclose(depths, (np.arange(3) + 0.8) * DX, atol=1e-12)
     np.testing.assert_allclose(w.normal[mid], np.broadcast_to([0.0, 1.0], w.normal[mid].shape))
