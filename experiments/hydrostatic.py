@@ -31,9 +31,9 @@ CASES = {
 }
 
 
-def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01):
+def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=False):
     scene = jisph.scenes.hydrostatic_tank(dx=dx, **scene_kw)
-    config = jisph.Config(boundary=boundary)
+    config = jisph.Config(boundary=boundary, h_over_dx_max=h_max)
     params = jisph.default_params(scene, boundary=boundary)
     solver = jisph.make_solver(scene, config, params)
     state = solver.init(params)
@@ -42,7 +42,11 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01):
     run_chunk = jisph.run.make_chunk(solver.step, chunk)
     run_chunk(state, params)[0].x.block_until_ready()
     t0 = time.perf_counter()
-    state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk)
+    def progress(st, diag, elapsed):
+        if verbose:
+            print(f"  t = {float(st.t):.3f} s  {int(st.step)} steps  {elapsed:.0f} s", flush=True)
+
+    state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk, progress=progress)
     wall = time.perf_counter() - t0
     H = scene.info["depth"]
     rho_g_h = scene.rho0 * 9.81 * H
@@ -100,6 +104,10 @@ def main(argv=None):
     ap.add_argument("--boundaries", nargs="*", default=["mvmrg", "pseudo_neumann"])
     ap.add_argument("--t-end", type=float, default=1.2, help="simulated time (s), >= 1 s to settle")
     ap.add_argument("--dx", type=float, default=0.01)
+    ap.add_argument("--width", type=float, default=0.4, help="tank length along x (m)")
+    ap.add_argument("--breadth", type=float, default=0.2, help="tank breadth along z in 3-D (m)")
+    ap.add_argument("--h-max", type=float, default=1.6, help="Config.h_over_dx_max (neighbour cutoff)")
+    ap.add_argument("--verbose", action="store_true", help="print progress after every chunk")
     ap.add_argument("--out", default="results/hydrostatic")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
@@ -107,7 +115,10 @@ def main(argv=None):
     for case in a.cases:
         results = {}
         for b in a.boundaries:
-            r = run_case(CASES[case], b, a.t_end, dx=a.dx)
+            kw = dict(CASES[case], width=a.width)
+            if kw["dim"] == 3:
+                kw["breadth"] = a.breadth
+            r = run_case(kw, b, a.t_end, dx=a.dx, h_max=a.h_max, verbose=a.verbose)
             results[b] = r
             row = {k: v for k, v in r.items() if k not in ("scene", "state")}
             row.update(case=case, boundary=b)

@@ -7,3 +7,9 @@ from .run import History, RunFailed, simulate
 from .scene import Body, Scene, Sensor
 from .state import Diagnostics, Params, State
 from .step import Solver, default_params, make_solver
+
+__all__ = [
+    "Body", "Config", "Diagnostics", "History", "Params", "RunFailed", "Scene", "Sensor", "Solver", "State",
+    "default_params", "effects", "geometry", "kernels", "make_solver", "neighbors", "operators", "pressure",
+    "scenes", "sensors", "simulate", "time_step",
+]

@@ -14,7 +14,6 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 
-from . import operators as ops
 
 
 class Effect(NamedTuple):
@@ -86,5 +85,3 @@ EFFECTS = {
     "sps_turbulence": sps_turbulence,
     "particle_shifting": particle_shifting,
 }
-
-del ops

@@ -11,8 +11,8 @@ Wall particles sit on a regular grid inside the solid (the grid need not conform
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, NamedTuple, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
 
 import numpy as np
 

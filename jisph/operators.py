@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
 from .kernels import Kernel
@@ -176,4 +175,3 @@ __all__ = [
     "mls_linear",
     "max_over_neighbors",
 ]
-del jax

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -75,4 +74,3 @@ def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000):
 
 
 __all__ = ["solve", "SolveInfo"]
-del jax

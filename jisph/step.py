@@ -42,7 +42,7 @@ import numpy as np
 from . import operators as ops
 from . import pressure
 from .config import Config, H_OVER_DX_RANGE, time_step
-from .geometry import WallParticles, lattice, wall_particles
+from .geometry import WallParticles, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
 from .scene import Scene

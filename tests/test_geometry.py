@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 
-from jisph.geometry import Polygon, Sphere, Tank, lattice, wall_particles
+from jisph.geometry import Polygon, Sphere, Tank, wall_particles
 
 DX = 0.01
 
