@@ -107,6 +107,7 @@ def main(argv=None):
     ap.add_argument("--width", type=float, default=0.4, help="tank length along x (m)")
     ap.add_argument("--breadth", type=float, default=0.2, help="tank breadth along z in 3-D (m)")
     ap.add_argument("--h-max", type=float, default=1.6, help="Config.h_over_dx_max (neighbour cutoff)")
+    ap.add_argument("--nu", type=float, default=1e-6, help="kinematic viscosity (m^2/s); water 1e-6")
     ap.add_argument("--verbose", action="store_true", help="print progress after every chunk")
     ap.add_argument("--out", default="results/hydrostatic")
     a = ap.parse_args(argv)
@@ -115,7 +116,7 @@ def main(argv=None):
     for case in a.cases:
         results = {}
         for b in a.boundaries:
-            kw = dict(CASES[case], width=a.width)
+            kw = dict(CASES[case], width=a.width, nu=a.nu)
             if kw["dim"] == 3:
                 kw["breadth"] = a.breadth
             r = run_case(kw, b, a.t_end, dx=a.dx, h_max=a.h_max, verbose=a.verbose)

@@ -62,14 +62,19 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
     t0 = time.perf_counter()
     n_chunks = -(-n_steps // chunk)
     k = 0
+    tries = 0
     while k < n_chunks:
         new, diag = run_chunk(state, params)
         if bool(jnp.any(diag.overflow)):
-            state = solver.reallocate(state, params)
+            # redo the chunk from its start with a larger list; the capacity doubles each time it
+            # is not enough (the chunk may crowd particles more than its start state shows)
+            tries += 1
+            if tries > 12:
+                raise RunFailed("neighbour list keeps overflowing after 12 re-allocations", hist, state)
+            state = solver.reallocate(state, params, extra_capacity=8 * 2 ** (tries - 1))
             hist.reallocations += 1
-            if hist.reallocations > 20:
-                raise RunFailed("neighbour list keeps overflowing", hist, state)
             continue
+        tries = 0
         if not bool(jnp.all(diag.finite)):
             bad = int(np.argmin(np.asarray(diag.finite)))
             hist.wall_time = time.perf_counter() - t0

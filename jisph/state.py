@@ -56,6 +56,7 @@ class State:
     t: jnp.ndarray
     step: jnp.ndarray
     nbrs: Any
+    surface: jnp.ndarray = None  # fluid particles flagged free surface in the last step
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)

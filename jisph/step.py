@@ -191,6 +191,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     div_r_thr = config.div_r_threshold(dim)
     beta = config.surface_density_ratio
     mvmrg = config.boundary == "mvmrg"
+    import os; NPG = float(os.environ.get("NPG", "1.0"))
     corrected = config.marker_interpolation == "corrected"
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     sample_pts = jnp.asarray(sample_pts, dtype)
@@ -238,13 +239,33 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         v_fluid = jnp.where(pf.mask & is_fluid_j, volume, 0.0).astype(dtype)
         v_all = v_fluid + jnp.where(pf.mask & is_wall_j, ops.gather(vol_w, idx_wall_local), 0.0)
 
+        # markers: the fluid seen by the marker of wall w are the fluid rows that list w as a
+        # neighbour (within cutoff + skin of X_w); their kernel weights at X'_w are scattered to w.
+        # This keeps markers out of the neighbour list (in 3-D corners many markers coincide).
+        d_m = ops.gather(xm, idx_wall_local) - x[:, None, :]
+        r_m = jnp.sqrt(jnp.sum(d_m**2, -1) + (1e-6 * dx) ** 2)
+        w_m = jnp.where(is_wall_j, kernel.w(r_m, h), 0.0) * volume
+
+        def to_walls(pair_values):
+            flat = pair_values.reshape((-1,) + pair_values.shape[2:])
+            return jax.ops.segment_sum(flat, idx_wall_local.reshape(-1), num_segments=n_w + 1)[:n_w]
+
+        compl_m = to_walls(w_m)
+
         # 2. density and the free surface
         w0 = kernel.w(jnp.zeros((), dtype), h)
         rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
         rho = ops.density(pf, rho0 * v_all, mass, w0)
         ratio = rho / rho_lattice
-        div_r = ops.position_divergence(pf, v_all)
-        surface = (ratio < beta) & (div_r < div_r_thr)
+        # Both surface tests see fluid and *wet* wall particles only: wall particles above the
+        # waterline (dry markers) would fill a corner particle's support and hide the free surface
+        # (in a 3-D tank corner div r read 2.47 against the 2.4 threshold; 2.16 without the dry walls),
+        # and a splash touching only dry walls would be an interior row without fluid neighbours.
+        wet_j = ops.gather(compl_m >= config.dry_threshold, idx_wall_local)
+        v_wet = jnp.where(is_wall_j & ~wet_j, 0.0, v_all)
+        ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
+        div_r = ops.position_divergence(pf, v_wet)
+        surface = (ratio_wet < beta) & (div_r < div_r_thr)
         # the free-surface normal from the concentration gradient over fluid AND wall particles: in a
         # wall corner the walls fill the support sideways and the normal stays vertical
         grad_c = ops.concentration_gradient(pf, v_all)
@@ -262,18 +283,6 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         xw_minus_xi = -pf.xij
         hydro = rho0 * jnp.sum((g_j - aw_pair) * xw_minus_xi, -1)  # H_iw
 
-        # markers: the fluid seen by the marker of wall w are the fluid rows that list w as a
-        # neighbour (within cutoff + skin of X_w); their kernel weights at X'_w are scattered to w.
-        # This keeps markers out of the neighbour list (in 3-D corners many markers coincide).
-        d_m = ops.gather(xm, idx_wall_local) - x[:, None, :]
-        r_m = jnp.sqrt(jnp.sum(d_m**2, -1) + (1e-6 * dx) ** 2)
-        w_m = jnp.where(is_wall_j, kernel.w(r_m, h), 0.0) * volume
-
-        def to_walls(pair_values):
-            flat = pair_values.reshape((-1,) + pair_values.shape[2:])
-            return jax.ops.segment_sum(flat, idx_wall_local.reshape(-1), num_segments=n_w + 1)[:n_w]
-
-        compl_m = to_walls(w_m)
 
         # 3. predictor
         ctx = StepContext(
@@ -295,7 +304,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         source = (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
         # u^n, not u*: the body-force part of u* is already in H_iw (dp/dn = (rho0/dt)(u* - U^{n+1}).n)
         ui_rel = u[:, None, :] - uw_pair
-        no_pen = (rho0 / dt) * jnp.sum(ui_rel * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
+        no_pen = NPG * (rho0 / dt) * jnp.sum(ui_rel * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
         p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)
         interior = ~surface
@@ -388,7 +397,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             finite=finite,
             sensors=sens,
         )
-        new = State(x=x_new, u=u_new, p=p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs)
+        new = State(x=x_new, u=u_new, p=p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs, surface=surface)
         return new, diag_out
 
     def init(prm: Params | None = None, extra_capacity: int = 0) -> State:
@@ -405,6 +414,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             t=t0,
             step=jnp.zeros((), jnp.int32),
             nbrs=nbrs,
+            surface=jnp.zeros((scene.n_fluid,), bool),
         )
 
     def reallocate(state: State, prm: Params, extra_capacity: int = 8) -> State:
