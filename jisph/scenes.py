@@ -6,7 +6,9 @@ import math
 import numpy as np
 
 from . import effects as fx
-from .geometry import Polygon, Tank, fluid_clearance, lattice
+import jax.numpy as jnp
+
+from .geometry import Box, Polygon, Tank, fluid_clearance, lattice
 from .scene import Body, Scene, Sensor
 
 G = 9.81
@@ -89,4 +91,72 @@ def hydrostatic_tank(
     )
 
 
-SCENES = {"hydrostatic": hydrostatic_tank}
+def gate_lift(speed: float, travel: float, dim: int):
+    """Rigid upward motion at constant ``speed`` (m/s) from t = 0 until lifted by ``travel`` (m)."""
+
+    def motion(t):
+        lifted = speed * t
+        moving = lifted < travel
+        e = jnp.zeros((dim,)).at[1].set(1.0)
+        return e * jnp.minimum(lifted, travel), e * jnp.where(moving, speed, 0.0), jnp.zeros((dim,))
+
+    return motion
+
+
+def lobovsky_dam_break(
+    dim: int = 2,
+    dx: float = 0.005,
+    water_height: float = 0.3,
+    gate_speed: float | None = 4.53,
+    nu: float = 8.9e-7,
+    shifting: float = 0.05,
+    rho0: float = RHO_WATER,
+) -> Scene:
+    """Lobovský et al. (2014) dam break (see ../shared/data/README.md): tank 1.61 m x 0.6 m
+    (x 0.15 m in 3-D), reservoir 0.6 m long filled to ``water_height``, a gate at x = 0.6 m lifted at
+    ``gate_speed`` (m/s; t = 0 at its first motion; None removes it at t = 0), sensors 1-4 on the
+    downstream wall at 3, 15, 30, 80 mm above the bed (centreline, 4.2 mm face)."""
+    if dx <= 0 or water_height <= 0:
+        raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")
+    if water_height >= 0.6:
+        raise ValueError(f"lobovsky_dam_break: water_height {water_height} m does not fit the 0.6 m tank")
+    L, Ht, B, res = 1.61, 0.6, 0.15, 0.6
+    z = (B,) if dim == 3 else ()
+    tank = Tank((0.0,) * dim, (L, Ht) + z, thickness=0.0)
+    bodies = [Body(tank, "tank")]
+    layers = 4
+    if gate_speed is not None:
+        thick = layers * dx
+        gate = Box((res, 0.0) + ((0.0,) if dim == 3 else ()), (res + thick, water_height + 0.1) + z)
+        bodies.append(Body(gate, "gate", gate_lift(gate_speed, water_height + 0.15, dim)))
+    shapes = [b.shape for b in bodies]
+    x = _fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
+    p = rho0 * G * (water_height - x[:, 1])
+    g = (0.0, -G) + ((0.0,) if dim == 3 else ())
+    effs = [fx.gravity(g)]
+    if nu > 0:
+        effs.append(fx.laminar_viscosity(nu))
+    if shifting > 0:
+        effs.append(fx.particle_shifting(shifting))
+    zc = (0.5 * B,) if dim == 3 else ()
+    nrm = (-1.0, 0.0) + ((0.0,) if dim == 3 else ())
+    sensors = tuple(Sensor(f"sensor{k + 1}", (L, yk) + zc, nrm, face=0.0042) for k, yk in enumerate((0.003, 0.015, 0.03, 0.08)))
+    return Scene(
+        name="lobovsky",
+        dim=dim,
+        dx=dx,
+        rho0=rho0,
+        fluid_x=x,
+        fluid_u=np.zeros_like(x),
+        fluid_p=p,
+        bodies=tuple(bodies),
+        effects=tuple(effs),
+        domain=(np.zeros(dim), np.array((L, Ht + 0.3) + z)),
+        velocity_scale=2.5 * math.sqrt(G * water_height),
+        sensors=sensors,
+        info=dict(water_height=water_height, gate_speed=gate_speed, tank_length=L, reservoir=res,
+                  time_scale=math.sqrt(water_height / G)),
+    )
+
+
+SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break}

@@ -1,0 +1,61 @@
+"""The run loop: neighbour-list overflow is repaired by re-allocation, never by dropping neighbours;
+float64 is available and agrees with float32."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jisph
+
+
+def _small_tank():
+    return jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
+
+
+def test_overflow_reallocates_and_matches_an_ample_list():
+    scene = _small_tank()
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    ref, _ = jisph.simulate(solver, solver.init(params), params, 40, chunk=20, snapshot_every=0)
+    # a list sized for a sparser cloud (points spread 2x): too small for the real particles
+    st = solver.init(params)
+    xw, *_ = solver.wall_state(st.t)
+    spread = jnp.concatenate([st.x * 2.0, xw * 2.0])
+    small = st.replace(nbrs=solver.neighbor_search.allocate(spread))
+    assert small.nbrs.idx.shape[1] < st.nbrs.idx.shape[1]
+    out, hist = jisph.simulate(solver, small, params, 40, chunk=20, snapshot_every=0)
+    assert hist.reallocations >= 1
+    np.testing.assert_allclose(np.asarray(out.x), np.asarray(ref.x), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(out.p), np.asarray(ref.p), rtol=1e-4, atol=1e-2)
+
+
+def test_float64_matches_float32():
+    scene = _small_tank()
+    p32 = jisph.default_params(scene)
+    s32 = jisph.make_solver(scene, jisph.Config(), p32)
+    out32, _ = jisph.simulate(s32, s32.init(p32), p32, 30, chunk=30, snapshot_every=0)
+    jax.config.update("jax_enable_x64", True)
+    try:
+        p64 = jisph.default_params(scene)
+        s64 = jisph.make_solver(scene, jisph.Config(dtype="float64", cg_tol=1e-10), p64)
+        st = s64.init(p64)
+        assert st.x.dtype == jnp.float64
+        out64, _ = jisph.simulate(s64, st, p64, 30, chunk=30, snapshot_every=0)
+        assert out64.p.dtype == jnp.float64
+        scale = scene.rho0 * 9.81 * scene.info["depth"]
+        assert np.max(np.abs(np.asarray(out64.p) - np.asarray(out32.p))) < 2e-3 * scale
+    finally:
+        jax.config.update("jax_enable_x64", False)
+
+
+def test_bad_config_is_rejected_with_the_key_named():
+    import pytest
+
+    with pytest.raises(ValueError, match="boundary"):
+        jisph.Config(boundary="neumann")
+    with pytest.raises(ValueError, match="h_over_dx_max"):
+        jisph.Config(h_over_dx_max=3.0)
+    scene = _small_tank()
+    with pytest.raises(ValueError, match="h_over_dx"):
+        jisph.make_solver(scene, jisph.Config(), jisph.default_params(scene, h_over_dx=1.9))
+    with pytest.raises(ValueError, match="dx"):
+        jisph.scenes.hydrostatic_tank(dx=-0.01)
