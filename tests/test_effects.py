@@ -52,3 +52,21 @@ def test_viscosity_damps_a_shear_flow():
 def test_effects_registry_names_match():
     for name, make in fx.EFFECTS.items():
         assert make().name == name
+
+
+def test_no_slip_walls_brake_a_flow_along_the_floor_more_than_slip_walls():
+    """Fluid sliding along the floor: with viscosity, no-slip wall velocities (2U - u') take more
+    momentum out than slip walls (normal part mirrored only)."""
+
+    def momentum_after(wall_velocity):
+        sc = _tank(nu=5e-3, shifting=0.0)
+        u = np.zeros_like(sc.fluid_x)
+        u[:, 0] = 0.2
+        sc = jisph.Scene(**{**sc.__dict__, "fluid_u": u})
+        solver = jisph.make_solver(sc, jisph.Config(wall_velocity=wall_velocity))
+        params = jisph.default_params(sc)
+        st, _ = jisph.simulate(solver, solver.init(params), params, 10, chunk=10, snapshot_every=0)
+        low = sc.fluid_x[:, 1] < 0.03  # the layers next to the floor
+        return float(jnp.mean(st.u[low, 0]))
+
+    assert momentum_after("no_slip") < momentum_after("slip") - 0.005

@@ -1,0 +1,51 @@
+"""A coarse 2-D Lobovský dam break (H = 300 mm, dx = 20 mm) with the gate lifted at 4.53 m/s."""
+import math
+
+import numpy as np
+import pytest
+
+import jisph
+from jisph.geometry import fluid_clearance
+from jisph.scenes import gate_lift
+
+
+def test_gate_kinematics():
+    motion = gate_lift(4.53, 0.45, 2)
+    off, vel, acc = (np.asarray(a) for a in motion(0.05))
+    np.testing.assert_allclose(off, [0.0, 4.53 * 0.05], rtol=1e-6)
+    np.testing.assert_allclose(vel, [0.0, 4.53]) and np.testing.assert_allclose(acc, [0.0, 0.0])
+    off, vel, _ = (np.asarray(a) for a in motion(0.2))  # past the travel: parked
+    np.testing.assert_allclose(off, [0.0, 0.45], rtol=1e-6) and np.testing.assert_allclose(vel, [0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def coarse_run():
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.02, water_height=0.3)
+    params = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, jisph.Config(), params)
+    T = scene.info["time_scale"]
+    n = int(math.ceil(3.6 * T / solver.dt))
+    state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=50, snapshot_every=1)
+    return scene, solver, state, hist
+
+
+def test_front_reaches_the_downstream_wall_about_when_measured(coarse_run):
+    scene, solver, state, hist = coarse_run
+    T = scene.info["time_scale"]
+    t_star = hist.array("t") / T
+    p_star = hist.array("sensors") / (scene.rho0 * 9.81 * 0.3)
+    hit = np.nonzero(p_star[:, 0] > 0.3)[0]
+    assert len(hit), "the flow never loaded sensor 1"
+    arrival = t_star[hit[0]]
+    # experiment (run 5): first impact near t* = 2.6 at the lowest sensors; the shallow-water (Ritter)
+    # front, without gate or friction, would arrive at t* = 1.01 / (2 sqrt(gH)) / T = 1.68
+    assert 1.68 < arrival < 3.2
+
+
+def test_no_particle_lost_or_inside_a_wall(coarse_run):
+    scene, solver, state, hist = coarse_run
+    assert np.all(hist.array("finite"))
+    assert state.x.shape[0] == scene.n_fluid
+    tank = scene.shapes[:1]  # the gate leaves the water; the tank must hold every particle
+    for snap in hist.snapshots:
+        assert np.all(fluid_clearance(tank, snap["x"]) > 0)
