@@ -64,6 +64,8 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
         bottom_mean_pa=p_mean,
         bottom_err_physical=p_mean / rho_g_h - 1.0,
         bottom_err_top_centres=p_mean / (scene.rho0 * 9.81 * (H - 0.5 * dx)) - 1.0,
+        depth_volume=scene.info["depth_volume"],
+        bottom_err_volume_depth=p_mean / (scene.rho0 * 9.81 * scene.info["depth_volume"]) - 1.0,
         rms_err=float(np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h),
         max_speed_last=float(hist.array("max_speed")[last].max()),
         speed_limit=0.01 * math.sqrt(9.81 * H),
@@ -125,7 +127,8 @@ def main(argv=None):
             row.update(case=case, boundary=b)
             rows.append(row)
             print(f"{case:16s} {b:15s} bottom {100 * r['bottom_err_physical']:+7.3f} % (vs top centres "
-                  f"{100 * r['bottom_err_top_centres']:+7.3f} %)  RMS {100 * r['rms_err']:6.3f} %  "
+                  f"{100 * r['bottom_err_top_centres']:+7.3f} %, vs the depth of this water volume "
+                  f"{r['depth_volume']:.4f} m {100 * r['bottom_err_volume_depth']:+7.3f} %)  RMS {100 * r['rms_err']:6.3f} %  "
                   f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
                   f"{r['steps_per_s']:6.1f} steps/s  CG {r['mean_cg']:5.1f} it/step  "
                   f"N {r['n_fluid']}+{r['n_wall']}", flush=True)
@@ -133,11 +136,11 @@ def main(argv=None):
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(rows, f, indent=1)
     with open(os.path.join(a.out, "summary.md"), "w") as f:
-        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
-        f.write("|---|---|---|---|---|---|---|---|---|\n")
+        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | bottom err (volume depth) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
+        f.write("|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
             f.write(f"| {r['case']} | {r['boundary']} | {100 * r['bottom_err_physical']:+.3f} % | "
-                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
+                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
                     f"{r['particles_inside_solid']} | {r['steps_per_s']:.1f} | {r['mean_cg']:.1f} |\n")
     print(f"wrote {a.out}/summary.md")
 

@@ -65,6 +65,13 @@ def hydrostatic_tank(
     x = _fill(shapes, f_lo, f_hi, dx)
     y_top = o + depth
     p = rho0 * G * (y_top - x[:, 1])
+    # the depth this much water has once it fills the tank (the lattice leaves gaps along a slope)
+    vol = len(x) * dx**dim
+    if slope_deg is not None:
+        a_, b_ = run / (2 * height), width
+        depth_volume = (-b_ + math.sqrt(b_ * b_ + 4 * a_ * vol)) / (2 * a_)
+    else:
+        depth_volume = vol / (width * (breadth if dim == 3 else 1.0))
     mid = [o + 0.5 * width, o] + ([o + 0.5 * breadth] if dim == 3 else [])
     nrm = [0.0, 1.0] + ([0.0] if dim == 3 else [])
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
@@ -87,7 +94,8 @@ def hydrostatic_tank(
         domain=(dom_lo, dom_hi),
         velocity_scale=math.sqrt(2 * G * depth),
         sensors=(Sensor("bottom", tuple(mid), tuple(nrm)),),
-        info=dict(depth=depth, surface_y=y_top, floor_y=o, width=width, offset=offset, slope_deg=slope_deg),
+        info=dict(depth=depth, depth_volume=depth_volume, surface_y=y_top, floor_y=o, width=width, offset=offset,
+                  slope_deg=slope_deg),
     )
 
 
