@@ -191,7 +191,6 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     div_r_thr = config.div_r_threshold(dim)
     beta = config.surface_density_ratio
     mvmrg = config.boundary == "mvmrg"
-    import os; NPG = float(os.environ.get("NPG", "1.0"))
     corrected = config.marker_interpolation == "corrected"
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     sample_pts = jnp.asarray(sample_pts, dtype)
@@ -304,7 +303,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         source = (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
         # u^n, not u*: the body-force part of u* is already in H_iw (dp/dn = (rho0/dt)(u* - U^{n+1}).n)
         ui_rel = u[:, None, :] - uw_pair
-        no_pen = NPG * (rho0 / dt) * jnp.sum(ui_rel * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
+        no_pen = (rho0 / dt) * jnp.sum(ui_rel * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
         p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)
         interior = ~surface
