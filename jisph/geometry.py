@@ -128,6 +128,13 @@ class Polygon(Shape):
         closest = cp[np.arange(len(x)), k]
         inside = self._inside(x)
         in_solid = inside if self.solid_inside else ~inside
+        if self.open_edges and not self.solid_inside:
+            # outside the container but beyond an opening (above an open top) is not solid: keep only
+            # points on the outer side of their nearest wall edge
+            area2 = np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1])
+            e = (w[keep] - v[keep])[k]
+            n_out = _unit(np.stack([e[:, 1], -e[:, 0]], -1)) * (1.0 if area2 > 0 else -1.0)
+            in_solid &= np.sum((x - closest) * n_out, -1) >= 0
         phi = np.where(in_solid, -dist, dist)
         # normal from the solid towards the fluid
         to_pt = _unit(x - closest)

@@ -27,6 +27,7 @@ class History:
     snapshots: list = field(default_factory=list)  # dicts with t, x, u, p
     wall_time: float = 0.0
     reallocations: int = 0
+    warnings: list = field(default_factory=list)  # solver health, one line per chunk that had trouble
 
     def append(self, diag: Diagnostics):
         d = {k: np.asarray(v) for k, v in vars(diag).items() if v is not None}
@@ -81,6 +82,11 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
             raise RunFailed(
                 f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s); "
                 f"output kept up to t = {float(state.t):.6g} s", hist, state)
+        res = float(jnp.max(diag.cg_residual))
+        if res > 10 * solver.config.cg_tol:
+            hist.warnings.append(f"t = {float(new.t):.4g} s: CG relative residual up to {res:.2e} (cg_tol {solver.config.cg_tol:g})")
+        if int(jnp.min(diag.n_surface)) == 0:
+            hist.warnings.append(f"t = {float(new.t):.4g} s: no free-surface particle (the PPE has no Dirichlet row)")
         state = new
         hist.append(diag)
         k += 1

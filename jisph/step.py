@@ -222,7 +222,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
     # ---- the step --------------------------------------------------------------------------------
     def step(state: State, prm: Params):
-        h = prm.h_over_dx * dx
+        # the neighbour cutoff and the wall layers are sized for h_over_dx_max: h is clipped to the
+        # supported range (outside it the kernel support would be cut silently)
+        h = jnp.clip(prm.h_over_dx, H_OVER_DX_RANGE[0], config.h_over_dx_max) * dx
         x, u, t = state.x, state.u, state.t
         pts, (xw, uw, aw, xm) = points(x, t, prm)
         nbrs = search.update(pts, state.nbrs)
@@ -264,7 +266,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         v_wet = jnp.where(is_wall_j & ~wet_j, 0.0, v_all)
         ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
         div_r = ops.position_divergence(pf, v_wet)
-        surface = (ratio_wet < beta) & (div_r < div_r_thr)
+        # a row with (almost) no fluid neighbours is a splash: Dirichlet, never an interior row (with
+        # only wall neighbours its PPE row would be singular under mvmrg)
+        n_fluid_nb = jnp.sum(pf.mask & is_fluid_j, axis=1)
+        surface = ((ratio_wet < beta) & (div_r < div_r_thr)) | (n_fluid_nb < 3)
         # the free-surface normal from the concentration gradient over fluid AND wall particles: in a
         # wall corner the walls fill the support sideways and the normal stays vertical
         grad_c = ops.concentration_gradient(pf, v_all)
@@ -312,7 +317,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         p_surf_j = ops.gather(p_surf, idx_fluid_only)
         diag_f = jnp.sum(a_f, axis=1)
         diag = diag_f + (jnp.sum(a_w, axis=1) if not mvmrg else 0.0)
-        diag = diag + 1e-6 * jnp.sum(a_all, axis=1)  # keeps rows with only wall neighbours regular
+        diag = diag + 1e-6 * jnp.sum(a_all, axis=1)  # a tiny shift: no row is exactly singular
         diag = jnp.where(interior, diag, jnp.maximum(diag, 1e-30))
         rhs_fixed = -source + jnp.sum(a_f * jnp.where(surface_j, p_surf_j, 0.0), axis=1)
 
@@ -370,7 +375,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
 
         p_wall, _ = marker_values(p)
-        t_new = t + dt
+        t_new = ((state.step + 1) * dt).astype(dtype)  # no float32 drift from summing dt
 
         # diagnostics
         surf_pt = xw + dw[:, None] * nw
@@ -382,7 +387,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         pen = jnp.where(has_wall, jnp.take_along_axis(depth_behind, nearest[:, None], 1)[:, 0], -jnp.inf)
         finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(p))
         if n_sensors:
-            sens = sensor_pressures(sample_pts, sample_owner, n_sensors, x_new, p, kernel, h, volume, rho0, g_j)
+            sens = sensor_pressures(sample_pts, sample_owner, n_sensors, x, p, kernel, h, volume, rho0, g_j)
         else:
             sens = None
         diag_out = Diagnostics(

@@ -48,3 +48,10 @@ def test_wall_particles_depth_normal_and_volume_on_an_offset_floor():
     np.testing.assert_allclose(w.volume[top], 1.3 * DX * DX, rtol=1e-9)
     # no wall particle deeper than the layers asked for, none in the fluid
     assert w.depth.max() <= 3 * DX + 1e-12 and w.depth.min() > 0
+
+
+def test_open_top_of_a_polygon_container_is_not_solid():
+    poly = Polygon(((0, 0), (0.4, 0), (0.5, 0.3), (0, 0.3)), solid_inside=False, open_edges=(2,))
+    phi, _ = poly.distance(np.array([[0.01, 0.35], [0.45, 0.32], [-0.01, 0.1], [0.2, -0.01]]))
+    assert phi[0] > 0 and phi[1] > 0  # above the opening
+    assert phi[2] < 0 and phi[3] < 0  # beside and below the walls

@@ -59,3 +59,11 @@ def test_bad_config_is_rejected_with_the_key_named():
         jisph.make_solver(scene, jisph.Config(), jisph.default_params(scene, h_over_dx=1.9))
     with pytest.raises(ValueError, match="dx"):
         jisph.scenes.hydrostatic_tank(dx=-0.01)
+
+
+def test_unconverged_pressure_solve_is_reported():
+    scene = _small_tank()
+    solver = jisph.make_solver(scene, jisph.Config(cg_maxiter=2))
+    params = jisph.default_params(scene)
+    _, hist = jisph.simulate(solver, solver.init(params), params, 20, chunk=10, snapshot_every=0)
+    assert any("CG relative residual" in w for w in hist.warnings)
