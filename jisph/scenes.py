@@ -15,6 +15,16 @@ G = 9.81
 RHO_WATER = 997.0
 
 
+def water_effects(dim: int, nu: float, shifting: float) -> list:
+    """Gravity (y down), laminar viscosity if nu > 0, particle shifting if shifting > 0."""
+    effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
+    if nu > 0:
+        effs.append(fx.laminar_viscosity(nu))
+    if shifting > 0:
+        effs.append(fx.particle_shifting(shifting))
+    return effs
+
+
 def _fill(shapes, lo, hi, dx, clearance=0.5):
     """Fluid particles on the lattice aligned with ``lo`` inside [lo, hi], at least clearance*dx from
     every solid."""
@@ -74,11 +84,7 @@ def hydrostatic_tank(
         depth_volume = vol / (width * (breadth if dim == 3 else 1.0))
     mid = [o + 0.5 * width, o] + ([o + 0.5 * breadth] if dim == 3 else [])
     nrm = [0.0, 1.0] + ([0.0] if dim == 3 else [])
-    effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
-    if nu > 0:
-        effs.append(fx.laminar_viscosity(nu))
-    if shifting > 0:
-        effs.append(fx.particle_shifting(shifting))
+    effs = water_effects(dim, nu, shifting)
     dom_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
     dom_hi = np.array((x_hi, o + height) + ((breadth + o,) if dim == 3 else ()))
     return Scene(
@@ -140,12 +146,7 @@ def lobovsky_dam_break(
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
     p = rho0 * G * (water_height - x[:, 1])
-    g = (0.0, -G) + ((0.0,) if dim == 3 else ())
-    effs = [fx.gravity(g)]
-    if nu > 0:
-        effs.append(fx.laminar_viscosity(nu))
-    if shifting > 0:
-        effs.append(fx.particle_shifting(shifting))
+    effs = water_effects(dim, nu, shifting)
     zc = (0.5 * B,) if dim == 3 else ()
     nrm = (-1.0, 0.0) + ((0.0,) if dim == 3 else ())
     sensors = tuple(Sensor(f"sensor{k + 1}", (L, yk) + zc, nrm, face=0.0042) for k, yk in enumerate((0.003, 0.015, 0.03, 0.08)))
