@@ -1,0 +1,148 @@
+"""Lobovský et al. (2014) dam break with the gate lifted at 4.53 m/s, against the experiment.
+
+    python experiments/lobovsky.py                      # 2-D, H = 300 mm, dx = 5 mm, to t* = 7
+    python experiments/lobovsky.py --dx 0.01 --t-end 4  # quicker
+    python experiments/lobovsky.py --paper3d --dx 0.02  # seed paper §3.2: 3-D, H = 600 mm
+
+2-D H = 300 mm: prints for each sensor the first-impact arrival t*, first peak p* and impulse
+(integral of p* dt* over 0.5 after arrival), with the errors against run 5 of the experiment
+(sensors 2 and 4), and the fraction of t* in [2.4, 7] where sensor 2 (smoothed over 0.02 t*) lies in the
+experimental 2.5-97.5 % band. Also: NaN, particles inside the tank walls, particle count, wall time.
+Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+import jisph
+from jisph import traces
+from jisph.geometry import fluid_clearance
+from jisph.reference import load_lobovsky
+
+THRESHOLD = 0.1  # p* that counts as the arrival of the first impact
+WINDOW = 0.5  # t* after arrival over which the first peak and impulse are taken
+SMOOTH = 0.02  # t* moving-average width before comparing with the band
+
+
+def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True):
+    scene = jisph.scenes.lobovsky_dam_break(dim=dim, dx=dx, water_height=H, gate_speed=gate_speed)
+    params = jisph.default_params(scene)
+    config = jisph.Config(h_over_dx_max=1.4)
+    solver = jisph.make_solver(scene, config, params)
+    T = scene.info["time_scale"]
+    n = int(math.ceil(t_end_star * T / solver.dt))
+    chunk = 100
+    snap_every = max(1, int(round(0.1 * T / solver.dt / chunk)))  # a snapshot every ~0.1 t*
+    print(f"{dim}-D H = {H} m dx = {dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
+          f"dt = {solver.dt:.3e} s, {n} steps", flush=True)
+
+    def progress(st, diag, el):
+        if verbose and int(st.step) % (chunk * 10) == 0:
+            print(f"  t* = {float(st.t) / T:.2f}  {int(st.step)} steps  {el:.0f} s  "
+                  f"CG {float(np.mean(np.asarray(diag.cg_iterations))):.0f} it/step", flush=True)
+
+    t0 = time.perf_counter()
+    state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=chunk,
+                                 snapshot_every=snap_every, progress=progress)
+    wall = time.perf_counter() - t0
+    t_star = hist.array("t") / T
+    p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
+    tank = scene.shapes[:1]
+    inside = max(int(np.sum(fluid_clearance(tank, s["x"]) < 0)) for s in hist.snapshots)
+    res = dict(dim=dim, dx=dx, H=H, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
+               wall_s=wall, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
+               inside_tank=inside, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
+               mean_cg=float(hist.array("cg_iterations").mean()),
+               median_cg=float(np.median(hist.array("cg_iterations"))), sensors={})
+    return scene, solver, state, hist, t_star, p_star, res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dx", type=float, default=0.005)
+    ap.add_argument("--t-end", type=float, default=7.0, help="end time t* = t sqrt(g/H)")
+    ap.add_argument("--gate-speed", type=float, default=4.53, help="m/s; 0 removes the gate at t = 0")
+    ap.add_argument("--paper3d", action="store_true", help="3-D, H = 600 mm (seed paper §3.2), no experiment")
+    ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
+    ap.add_argument("--out", default="results/lobovsky")
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
+    gate = a.gate_speed if a.gate_speed > 0 else None
+    scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, a.out, 1.87)
+    names = [s.name for s in scene.sensors]
+    exp = None if a.paper3d else load_lobovsky(a.data)
+    for k, name in enumerate(names):
+        ps = traces.smooth(t_star, p_star[:, k], SMOOTH)
+        ta, pk, imp = traces.first_impact(t_star, ps, THRESHOLD, WINDOW)
+        row = dict(arrival=ta, first_peak=pk, impulse=imp)
+        if exp is not None and name in exp:
+            e = exp[name]
+            ea, epk, eimp = traces.first_impact(e["t"], traces.smooth(e["t"], e["p"], SMOOTH), THRESHOLD, WINDOW)
+            row.update(exp_arrival=ea, exp_first_peak=epk, exp_impulse=eimp, arrival_error=ta - ea,
+                       first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1)
+        if exp is not None and name == "sensor2":
+            b = exp["sensor2_band"]
+            row["band_fraction_2.4_7"] = traces.band_fraction(t_star, ps, b["t"], b["lo"], b["hi"], (2.4, min(7.0, a.t_end)))
+        res["sensors"][name] = row
+        print(f"{name}: arrival t* {ta:.3f}  first peak p* {pk:.3f}  impulse {imp:.4f}" +
+              (f"   experiment {row['exp_arrival']:.3f} / {row['exp_first_peak']:.3f} / {row['exp_impulse']:.4f}"
+               f"   errors {row['arrival_error']:+.3f} t*, {100 * row['first_peak_error']:+.0f} %, {100 * row['impulse_error']:+.0f} %"
+               if "exp_arrival" in row else "") +
+              (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7]" if "band_fraction_2.4_7" in row else ""))
+    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']}, count conserved "
+          f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
+          f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step")
+    with open(os.path.join(a.out, "summary.json"), "w") as f:
+        json.dump(res, f, indent=1)
+    plot(a.out, scene, hist, t_star, p_star, names, exp, solver)
+
+
+def plot(out, scene, hist, t_star, p_star, names, exp, solver):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    show = [n for n in ("sensor2", "sensor4") if n in names]
+    fig, axes = plt.subplots(len(show), 1, figsize=(9, 3.2 * len(show)), sharex=True)
+    for ax, name in zip(np.atleast_1d(axes), show):
+        k = names.index(name)
+        if exp is not None and name == "sensor2":
+            b = exp["sensor2_band"]
+            ax.fill_between(b["t"], b["lo"], b["hi"], color="0.85", label="experiment 2.5-97.5 %")
+        if exp is not None and name in exp:
+            ax.plot(exp[name]["t"], exp[name]["p"], "k-", lw=0.6, label="experiment, run 5")
+        ax.plot(t_star, traces.smooth(t_star, p_star[:, k], SMOOTH), "C3-", lw=1, label="jisph (smoothed 0.02 t*)")
+        ax.set_ylabel(f"{name} p*")
+        ax.set_ylim(-0.2, 3.0)
+        ax.legend(loc="upper left", fontsize=8)
+    np.atleast_1d(axes)[-1].set_xlabel("t* = t sqrt(g/H)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "sensors.png"), dpi=110)
+    plt.close(fig)
+    T = scene.info["time_scale"]
+    snaps = hist.snapshots
+    fig, axes = plt.subplots(2, 2, figsize=(12, 5))
+    for ax, ts in zip(axes.ravel(), (1.0, 1.87, 3.0, 6.0)):
+        s = min(snaps, key=lambda sn: abs(sn["t"] / T - ts))
+        x = s["x"]
+        sc = ax.scatter(x[:, 0], x[:, 1], c=s["p"] / (scene.rho0 * 9.81 * scene.info["water_height"]), s=1, cmap="jet", vmin=0, vmax=1.2)
+        ax.set_title(f"t* = {s['t'] / T:.2f}")
+        ax.set_aspect("equal")
+        ax.set_xlim(0, 1.61)
+        ax.set_ylim(0, 0.6)
+    fig.colorbar(sc, ax=axes.ravel().tolist(), label="p*")
+    fig.savefig(os.path.join(out, "snapshot.png"), dpi=100)
+    plt.close(fig)
+    print(f"wrote {out}/summary.json, sensors.png, snapshot.png")
+
+
+if __name__ == "__main__":
+    main()
