@@ -16,7 +16,8 @@ function to be jitted or scanned. The step reads like METHOD.md:
 
 Walls (see docs/method.md). For a fluid particle i and a wall particle w the wall pressure seen by i is
 a per-pair value p_w^(i). Let H_iw = rho0 (g - a_w).(x_w - x_i) (hydrostatic offset) and
-N_iw = (rho0/dt) min((u^n_i - U_w).n_w, 0) (n_w.(x_w - x_i)) (no-penetration, the wall flux of u*).
+N_iw = (rho0/dt) ((u^n_i - U_w).n_w) (n_w.(x_w - x_i)) (no-penetration, the wall flux of u*; at a
+receding wall only its approaching part).
 
 * ``mvmrg``: p_w^(i) = p_i + H_iw + N_iw + c_iw. With c = 0 this is the per-pair elimination of the
   Neumann condition dp/dn = rho0 (g - a).n: p_w cancels from the matrix, which stays the symmetric
@@ -308,9 +309,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         source = (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
         # u^n, not u*: the body-force part of u* is already in H_iw (dp/dn = (rho0/dt)(u* - U^{n+1}).n)
         ui_rel = u[:, None, :] - uw_pair
-        # only fluid approaching a wall is held back: a receding wall (the bottom of a lifting gate)
-        # must not suck fluid after it (with the two-sided term the gate threw spray 0.2 m high)
-        u_n = jnp.minimum(jnp.sum(ui_rel * n_pair, -1), 0.0)
+        # a wall receding from the fluid (the bottom of a lifting gate, U_w.n_w < 0) holds back
+        # approaching fluid only and does not suck fluid after it (two-sided, the gate threw spray
+        # 0.2 m high); at walls at rest or moving along themselves the term stays two-sided, which
+        # steadies the still tanks (one-sided everywhere, the sloped tank reached 1.5 m/s)
+        u_n = jnp.sum(ui_rel * n_pair, -1)
+        receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
+        u_n = jnp.where(receding, jnp.minimum(u_n, 0.0), u_n)
         no_pen = (rho0 / dt) * u_n * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
         p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)
