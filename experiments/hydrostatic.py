@@ -104,11 +104,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--boundaries", nargs="*", default=["mvmrg", "pseudo_neumann"])
-    ap.add_argument("--t-end", type=float, default=1.2, help="simulated time (s), >= 1 s to settle")
+    ap.add_argument("--t-end", type=float, default=None, help="simulated time (s), >= 1 s to settle; default 1.2 (2-D), 1.0 (3-D)")
     ap.add_argument("--dx", type=float, default=0.01)
-    ap.add_argument("--width", type=float, default=0.4, help="tank length along x (m)")
+    ap.add_argument("--width", type=float, default=None, help="tank length along x (m); default 0.4 (2-D), 0.2 (3-D)")
     ap.add_argument("--breadth", type=float, default=0.2, help="tank breadth along z in 3-D (m)")
-    ap.add_argument("--h-max", type=float, default=1.6, help="Config.h_over_dx_max (neighbour cutoff)")
+    ap.add_argument("--h-max", type=float, default=None,
+                    help="Config.h_over_dx_max (neighbour cutoff); default 1.6 (2-D), 1.4 (3-D)")
     ap.add_argument("--nu", type=float, default=1e-6, help="kinematic viscosity (m^2/s); water 1e-6")
     ap.add_argument("--verbose", action="store_true", help="print progress after every chunk")
     ap.add_argument("--out", default="results/hydrostatic")
@@ -118,10 +119,13 @@ def main(argv=None):
     for case in a.cases:
         results = {}
         for b in a.boundaries:
-            kw = dict(CASES[case], width=a.width, nu=a.nu)
-            if kw["dim"] == 3:
+            three = CASES[case]["dim"] == 3
+            kw = dict(CASES[case], width=a.width or (0.2 if three else 0.4), nu=a.nu)
+            if three:
                 kw["breadth"] = a.breadth
-            r = run_case(kw, b, a.t_end, dx=a.dx, h_max=a.h_max, verbose=a.verbose)
+            h_max = a.h_max or (1.4 if three else 1.6)
+            t_end = a.t_end or (1.0 if three else 1.2)
+            r = run_case(kw, b, t_end, dx=a.dx, h_max=h_max, verbose=a.verbose)
             results[b] = r
             row = {k: v for k, v in r.items() if k not in ("scene", "state")}
             row.update(case=case, boundary=b)

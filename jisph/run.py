@@ -8,6 +8,7 @@ good chunk.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -45,8 +46,11 @@ class RunFailed(RuntimeError):
         self.state = state
 
 
+@functools.lru_cache(maxsize=32)
 def make_chunk(step: Callable, chunk: int):
-    """A jitted function running ``chunk`` steps: (state, params) -> (state, stacked Diagnostics)."""
+    """A jitted function running ``chunk`` steps: (state, params) -> (state, stacked Diagnostics).
+
+    Cached per (step, chunk), so repeated ``simulate`` calls on one solver compile once."""
 
     @jax.jit
     def run_chunk(state, params):
