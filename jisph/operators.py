@@ -117,6 +117,14 @@ def gradient(p: Pairs, vj, fi, fj, L=None):
     return g
 
 
+def vector_gradient(p: Pairs, vj, ui, uj, L=None):
+    """grad u_i (n, dim, dim), entry [a, b] = d u_a / d x_b, same form as ``gradient`` per component."""
+    g = jnp.einsum("nk,nka,nkb->nab", vj, uj - ui[:, None, :], p.gradw)
+    if L is not None:
+        g = jnp.einsum("nbc,nac->nab", L, g)
+    return g
+
+
 def concentration_gradient(p: Pairs, vj):
     """grad C_i = sum_j V_j grad W_ij (points towards higher particle concentration)."""
     return jnp.einsum("nk,nkd->nd", vj, p.gradw)
@@ -169,6 +177,7 @@ __all__ = [
     "position_divergence",
     "renormalisation",
     "gradient",
+    "vector_gradient",
     "concentration_gradient",
     "laplacian_coefficients",
     "laplacian",

@@ -129,12 +129,7 @@ class StepContext:
         return self._cached("lap_u", lambda: ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
 
     def velocity_gradient(self):
-        def f():
-            duj = self.neighbour_velocity() - self.u[:, None, :]
-            g = jnp.einsum("nk,nka,nkb->nab", self.v_all, duj, self.pf.gradw)  # d u_a / d x_b
-            return jnp.einsum("nab,nbc->nac", g, self.L)
-
-        return self._cached("grad_u", f)
+        return self._cached("grad_u", lambda: ops.vector_gradient(self.pf, self.v_all, self.u, self.neighbour_velocity(), self.L))
 
     def concentration_gradient(self):
         return self.grad_c

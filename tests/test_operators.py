@@ -47,6 +47,17 @@ def test_renormalised_gradient_exact_for_linear(dim, jitter):
     np.testing.assert_allclose(g, np.broadcast_to(c, g.shape), rtol=1e-3)
 
 
+def test_renormalised_vector_gradient_exact_for_linear_velocity():
+    pts = _cloud(2, 0.1, seed=3)  # jittered: the moment matrices are not symmetric
+    h = 1.3 * DX
+    p, _ = _pairs(pts, h)
+    v = jnp.where(p.mask, DX**2, 0.0)
+    A = np.array([[1.0, 2.0], [-3.0, 0.5]])
+    u = jnp.asarray(pts @ A.T)
+    g = np.asarray(ops.vector_gradient(p, v, u, ops.gather(u, p.idx), ops.renormalisation(p, v)))
+    np.testing.assert_allclose(g, np.broadcast_to(A, g.shape), rtol=1e-3, atol=1e-3)
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_divergence_and_laplacian_in_the_interior(dim):
     pts = _cloud(dim, 0.0)
