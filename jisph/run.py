@@ -25,7 +25,7 @@ class History:
     """Per-step diagnostics (numpy, concatenated over chunks) and snapshots at chunk ends."""
 
     diagnostics: dict = field(default_factory=dict)
-    snapshots: list = field(default_factory=list)  # dicts with t, x, u, p
+    snapshots: list = field(default_factory=list)  # dicts with t, x, u, p (fluid) and p_wall (wall particles)
     wall_time: float = 0.0
     reallocations: int = 0
     warnings: list = field(default_factory=list)  # solver health, one line per chunk that had trouble
@@ -95,7 +95,8 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
         hist.append(diag)
         k += 1
         if snapshot_every and (k % snapshot_every == 0 or k == n_chunks):
-            hist.snapshots.append(dict(t=float(state.t), x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p)))
+            hist.snapshots.append(dict(t=float(state.t), x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p),
+                                       p_wall=np.asarray(state.p_wall)))
         if progress is not None:
             progress(state, diag, time.perf_counter() - t0)
     hist.wall_time = time.perf_counter() - t0

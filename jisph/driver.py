@@ -1,0 +1,249 @@
+"""Running a ``RunSpec`` (see ``jisph.scenefile``) to files: what ``jisph run`` does, importable.
+
+``run_spec(spec, out_dir)`` builds the solver, runs ``simulate`` in chunks chosen by ``choose_chunks``
+with a progress line on stderr, and writes into ``out_dir`` (``jisph.io.write_run``):
+
+* ``scene.toml``: the effective scene file (written first, before the run starts);
+* ``run.h5`` / ``run.xdmf``: an initial snapshot at t = 0, one every ``output_interval`` and one at the
+  end. Each snapshot holds the fluid particles (kind 0) followed by the wall particles (kind 1): wall
+  positions and velocities from ``solver.wall_state(t)`` at the snapshot's time (a moving gate moves),
+  wall pressure the marker pressure ``State.p_wall`` of the step that ended at that snapshot (zeros at
+  t = 0, and zeros for a snapshot that lacks it);
+* ``sensors.csv`` and ``/sensors`` in ``run.h5``: the sensor pressures (Pa) every
+  ``round(sensor_interval / dt)`` steps (every step without a sensor_interval): samples of the per-step
+  series, not averages;
+* ``/metadata``: the scene file text, the resolved parameters/config/params/effects/sensors, dt,
+  particle counts, steps, wall time, CG iterations, the run's warnings and its status.
+
+The run stops at the first chunk boundary at or after ``end_time`` (``choose_chunks`` keeps the
+overshoot under 2 % of the run and under 200 steps). If ``simulate`` raises ``RunFailed`` what it had is written (status
+"failed", the message in the metadata) and the exception is re-raised with ``out_dir`` attached.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import io
+from .run import History, RunFailed, simulate
+from .scenefile import RunSpec, build
+
+MAX_CHUNK = 200  # steps
+MIN_CHUNKS = 50  # a run has at least this many chunks (when it has that many steps)
+SCENE_COPY = "scene.toml"
+
+
+def choose_chunks(dt: float, end_time: float, output_interval: float, max_chunk: int = MAX_CHUNK):
+    """``(n_steps, chunk, snapshot_every)`` for ``simulate``: an output interval is a whole number
+    ``snapshot_every`` = round(output_interval / (chunk dt)) >= 1 of chunks.
+
+    A chunk has at most ``max_chunk`` steps and at most n_steps / MIN_CHUNKS (so the run, which ends at
+    the first chunk boundary at or after end_time, overshoots it by less than 1/MIN_CHUNKS of its
+    length). When end_time is a whole number of output intervals the chunk is sized from end_time,
+    so the run ends within a few steps of it and each output interval may be a few steps longer than
+    asked; otherwise the chunk is round(output_interval / dt) steps cut into equal pieces."""
+    if not (dt > 0 and end_time > 0 and output_interval > 0):
+        raise ValueError(f"choose_chunks: dt, end_time and output_interval must be > 0 (got {dt}, {end_time}, "
+                         f"{output_interval})")
+    n_steps = max(1, math.ceil(end_time / dt - 1e-9))
+    cmax = max(1, min(max_chunk, n_steps // MIN_CHUNKS))
+    ratio = end_time / output_interval
+    n_out = round(ratio)
+    if n_out >= 1 and abs(ratio - n_out) <= 1e-6 * ratio:  # the outputs divide the run
+        per = math.ceil(math.ceil(n_steps / n_out) / cmax)  # chunks per output interval
+        chunk = math.ceil(n_steps / (n_out * per))
+    else:
+        k_out = min(max(1, round(output_interval / dt)), n_steps)  # steps between snapshots
+        per = math.ceil(k_out / cmax)
+        chunk = math.ceil(k_out / per)
+    snapshot_every = max(1, round(output_interval / (chunk * dt)))
+    return n_steps, chunk, snapshot_every
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class Progress:
+    """A one-line progress display for ``simulate(progress=...)``: simulated time and t/end, steps/s,
+    mean CG iterations of the last chunk and ETA. On a terminal the line is rewritten with ``\\r``
+    after every chunk; otherwise a full line is printed at most every ``log_every`` seconds."""
+
+    def __init__(self, end_time: float, dt: float, n_steps: int, stream=None, log_every: float = 10.0):
+        self.end_time, self.dt, self.n_steps = end_time, dt, n_steps
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.log_every = log_every
+        self.first = None  # (step, elapsed) after the first chunk (it includes the compilation)
+        self.last_print = -math.inf
+        self.width = 0
+        self.line = ""
+
+    def __call__(self, state, diag, elapsed):
+        step, t = int(state.step), float(state.t)
+        if self.first is None or step <= self.first[0]:
+            self.first = (step, elapsed)
+            rate = step / elapsed if elapsed > 0 else float("nan")
+        else:
+            s0, e0 = self.first
+            rate = (step - s0) / (elapsed - e0) if elapsed > e0 else float("nan")
+        cg = float(np.mean(np.asarray(diag.cg_iterations)))
+        eta = (self.n_steps - step) / rate if rate > 0 else float("nan")
+        self.line = (f"t = {t:.4f} s / {self.end_time:.4g} s ({100 * t / self.end_time:5.1f} %)  "
+                     f"{rate:7.1f} steps/s  CG {cg:5.1f} it/step  ETA {_hms(max(eta, 0.0))}  "
+                     f"[{_hms(elapsed)} elapsed]")
+        if self.tty:
+            self.stream.write("\r" + self.line.ljust(self.width))
+            self.width = len(self.line)
+            self.stream.flush()
+        elif elapsed - self.last_print >= self.log_every or step >= self.n_steps:
+            self.stream.write(self.line + "\n")
+            self.stream.flush()
+            self.last_print = elapsed
+
+    def close(self):
+        if self.tty and self.width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def snapshot_with_walls(solver, snap: dict, p_wall=None) -> dict:
+    """A snapshot dict of fluid + wall particles (``kind`` 0 / 1) at ``snap["t"]``."""
+    xw, uw, _ = solver.wall_state(float(snap["t"]))
+    xw, uw = np.asarray(xw), np.asarray(uw)
+    n_w = xw.shape[0]
+    pw = snap.get("p_wall", p_wall)
+    pw = np.zeros(n_w, np.asarray(snap["p"]).dtype) if pw is None else np.asarray(pw)
+    x, u, p = np.asarray(snap["x"]), np.asarray(snap["u"]), np.asarray(snap["p"])
+    return dict(t=float(snap["t"]), x=np.concatenate([x, xw.astype(x.dtype)]), u=np.concatenate([u, uw.astype(u.dtype)]),
+                p=np.concatenate([p, pw.astype(p.dtype)]),
+                kind=np.concatenate([np.zeros(len(x), np.int32), np.ones(n_w, np.int32)]))
+
+
+def sensor_series(spec: RunSpec, dt: float, hist: History):
+    """``(sensors, every)``: the sensors dict for ``write_run`` (None when the scene has none or no step
+    ran), sampled every ``every`` = round(sensor_interval / dt) steps (1 without a sensor_interval)."""
+    names = [s.name for s in spec.scene.sensors]
+    every = 1 if spec.sensor_interval is None else max(1, round(spec.sensor_interval / dt))
+    p = hist.array("sensors")
+    if not names or p.size == 0:
+        return None, every
+    t = hist.array("t").astype(np.float64)
+    sel = (np.arange(1, len(t) + 1) % every) == 0  # step numbers 1, 2, ... (runs start at step 0)
+    return dict(t=t[sel], names=names, p=np.asarray(p, np.float64).reshape(len(t), len(names))[sel]), every
+
+
+def default_out_dir(spec: RunSpec, root: str = "runs") -> str:
+    """``runs/<file stem or scene>-<YYYYmmdd-HHMMSS>`` (a suffix -2, -3, ... if it exists)."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = os.path.join(root, f"{spec.name}-{stamp}")
+    out, k = base, 2
+    while os.path.exists(out):
+        out, k = f"{base}-{k}", k + 1
+    return out
+
+
+@dataclass
+class RunResult:
+    out_dir: str
+    solver: object
+    params: object
+    state: object
+    history: History
+    metadata: dict
+
+
+def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, status, error=None):
+    snaps = [initial] + [snapshot_with_walls(solver, s) for s in hist.snapshots]
+    if state is not None:  # the last state: its wall pressure is known even without p_wall in History
+        final = snapshot_with_walls(solver, dict(t=float(state.t), x=state.x, u=state.u, p=state.p),
+                                    p_wall=state.p_wall)
+        if len(snaps) > 1 and abs(snaps[-1]["t"] - final["t"]) < 0.5 * solver.dt:
+            snaps[-1] = final
+        elif final["t"] > snaps[-1]["t"] + 0.5 * solver.dt:
+            snaps.append(final)
+    sensors, every = sensor_series(spec, solver.dt, hist)
+    cg = hist.array("cg_iterations")
+    steps = int(hist.array("t").shape[0])
+    meta = dict(
+        status=status,
+        scene=spec.scene_name,
+        name=spec.name,
+        description=spec.description,
+        scene_source=spec.source,
+        scene_file=spec.source_text,
+        scene_toml=spec.effective_toml(),
+        overrides=list(spec.overrides),
+        dim=int(spec.scene.dim),
+        dx=float(spec.scene.dx),
+        rho0=float(spec.scene.rho0),
+        gravity=[float(g) for g in spec.scene.gravity],
+        scene_info={k: v for k, v in spec.scene.info.items() if isinstance(v, (int, float, str, bool, type(None)))},
+        dt=float(solver.dt),
+        n_fluid=int(spec.scene.n_fluid),
+        n_wall=int(len(solver.walls.x)),
+        steps=steps,
+        t_end=float(state.t) if state is not None else 0.0,
+        chunk=int(chunk),
+        snapshot_every=int(snapshot_every),
+        sensor_every=int(every),
+        wall_time=float(hist.wall_time),
+        steps_per_s=float(steps / hist.wall_time) if hist.wall_time > 0 else 0.0,
+        mean_cg_iterations=float(cg.mean()) if cg.size else 0.0,
+        max_cg_iterations=int(cg.max()) if cg.size else 0,
+        reallocations=int(hist.reallocations),
+        warnings=list(hist.warnings),
+    )
+    meta.update(spec.resolved())
+    if error is not None:
+        meta["error"] = str(error)
+    io.write_run(out_dir, snaps, sensors, meta)
+    return meta
+
+
+def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=None) -> RunResult:
+    """Run ``spec`` and write its output into ``out_dir`` (default ``default_out_dir(spec)``).
+
+    ``progress``: True for the progress line on ``stream`` (default stderr), False for none, or a
+    callable ``(state, diag, elapsed)`` passed to ``simulate``. Raises ``RunFailed`` (after writing
+    what the run had; ``err.out_dir`` says where)."""
+    solver, params = build(spec)
+    out_dir = out_dir or default_out_dir(spec)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, SCENE_COPY), "w", encoding="utf-8") as f:
+        f.write(spec.effective_toml())
+    n_steps, chunk, snapshot_every = choose_chunks(solver.dt, spec.end_time, spec.output_interval)
+    state0 = solver.init(params)
+    initial = snapshot_with_walls(solver, dict(t=0.0, x=state0.x, u=state0.u, p=state0.p))
+    printer = None
+    if progress is True:
+        total = -(-n_steps // chunk) * chunk
+        printer = Progress(spec.end_time, solver.dt, total, stream=stream)
+        cb = printer
+        printer.stream.write(
+            f"{spec.name}: {spec.scene.dim}-D {spec.scene_name}, {spec.scene.n_fluid} fluid + {len(solver.walls.x)} wall "
+            f"particles, dt = {solver.dt:.4g} s, {total} steps in chunks of {chunk} (the first one compiles), "
+            f"a snapshot every {snapshot_every} chunk(s); output in {out_dir}\n")
+        printer.stream.flush()
+    else:
+        cb = progress or None
+    try:
+        state, hist = simulate(solver, state0, params, n_steps, chunk=chunk, snapshot_every=snapshot_every,
+                               progress=cb)
+    except RunFailed as e:
+        _write(out_dir, spec, solver, e.history, e.state, chunk, snapshot_every, initial, "failed", error=e)
+        e.out_dir = out_dir
+        raise
+    finally:
+        if printer is not None:
+            printer.close()
+    meta = _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, "completed")
+    return RunResult(out_dir, solver, params, state, hist, meta)

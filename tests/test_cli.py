@@ -1,0 +1,155 @@
+"""The ``jisph`` command line, in-process: scenes, a tiny run to files, plots, errors; and the pieces of
+jisph.driver it uses (chunk choice, walls in the snapshots, the progress line, a failed run)."""
+import io as _io
+import math
+import os
+import types
+
+import numpy as np
+import pytest
+
+import jisph
+from jisph import driver
+from jisph.cli import main
+from jisph.io import read_run, read_sensors_csv
+from jisph.scenefile import build, load_scene_file
+
+DEPTH = 0.2
+END = 0.05
+SENSOR_INTERVAL = 0.013
+TINY = ["parameters.dx=0.05", f"parameters.depth={DEPTH}", "parameters.width=0.2", f"end_time={END}",
+        "output_interval=0.025", f"sensor_interval={SENSOR_INTERVAL}"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("cli") / "run")
+    rc = main(["run", "hydrostatic", "--set", *TINY, "--out", out, "--quiet"])
+    assert rc == 0
+    return out
+
+
+def test_scenes_lists_the_scenes_config_and_effects(capsys):
+    assert main(["scenes"]) == 0
+    out = capsys.readouterr().out
+    for word in ("hydrostatic", "lobovsky", "water_height", "gate_speed", "boundary", "h_over_dx_max",
+                 "laminar_viscosity", "particle_shifting", "relaxation_time"):
+        assert word in out
+
+
+def test_run_writes_the_files(tiny_run):
+    for f in ("run.h5", "run.xdmf", "sensors.csv", "scene.toml"):
+        assert os.path.getsize(os.path.join(tiny_run, f)) > 0
+    # the copied scene file reproduces the run's scene
+    spec = load_scene_file(os.path.join(tiny_run, "scene.toml"))
+    assert spec.scene.dx == pytest.approx(0.05) and spec.end_time == pytest.approx(END)
+
+
+def test_run_output_has_fluid_and_walls_and_sampled_sensors(tiny_run):
+    run = read_run(tiny_run)
+    meta = run["metadata"]
+    assert meta["status"] == "completed" and meta["scene"] == "hydrostatic"
+    snaps = run["snapshots"]
+    assert snaps[0]["t"] == 0.0 and snaps[-1]["t"] >= END - 1e-6 and len(snaps) >= 3
+    n_fluid = jisph.scenes.hydrostatic_tank(dx=0.05, depth=DEPTH, width=0.2).n_fluid
+    for s in snaps:
+        assert np.sum(s["kind"] == 0) == n_fluid
+        assert np.sum(s["kind"] == 1) == meta["n_wall"] > 0
+        assert np.all(np.isfinite(s["p"]))
+    walls = snaps[-1]["kind"] == 1
+    assert np.max(snaps[-1]["p"][walls]) > 0  # wall pressure written for the last snapshot
+    sens = run["sensors"]
+    assert sens["names"] == ["bottom"]
+    t, dt = sens["t"], meta["dt"]
+    # one sample every sensor_interval (to the step), covering the run
+    assert np.all(np.abs(np.diff(t) - SENSOR_INTERVAL) <= 0.5 * dt + 1e-9)
+    assert t[0] <= SENSOR_INTERVAL + dt and t[-1] >= END - SENSOR_INTERVAL
+    assert len(t) == sens["p"].shape[0] >= math.floor(END / SENSOR_INTERVAL)
+    names, tc, pc = read_sensors_csv(tiny_run)
+    assert names == ["bottom"] and np.allclose(tc, t) and np.allclose(pc, sens["p"])
+    # still water: the bottom sensor reads rho g depth
+    rho_g_h = 997.0 * 9.81 * DEPTH
+    assert abs(np.mean(sens["p"][:, 0]) / rho_g_h - 1) < 0.10
+    assert meta["parameters"]["dx"] == 0.05 and meta["config"]["boundary"] == "mvmrg"
+    assert "scene = \"hydrostatic\"" in meta["scene_toml"]
+
+
+def test_plot_writes_both_figures(tiny_run, capsys):
+    assert main(["plot", tiny_run]) == 0
+    for f in ("sensors.png", "snapshots.png"):
+        with open(os.path.join(tiny_run, f), "rb") as fh:
+            assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", os.path.join(tiny_run, "nothing_here")]) != 0
+
+
+def test_bad_set_exits_nonzero_naming_the_key(capsys, tmp_path):
+    rc = main(["run", "hydrostatic", "--set", "end_time=0.1", "parameters.dxx=0.05", "--out", str(tmp_path / "x")])
+    assert rc != 0
+    assert "parameters.dxx" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "x")  # nothing was run
+    assert main(["run", "hydrostatic", "--set", "end_time", "--out", str(tmp_path / "y")]) != 0
+    assert "end_time" in capsys.readouterr().err
+
+
+def test_a_moving_gate_moves_in_the_snapshots():
+    spec = load_scene_file("lobovsky", ["parameters.dx=0.04", "end_time=0.1"])
+    solver, params = build(spec)
+    n = spec.scene.n_fluid
+    fluid = dict(x=spec.scene.fluid_x, u=spec.scene.fluid_u, p=spec.scene.fluid_p)
+    s0 = driver.snapshot_with_walls(solver, dict(t=0.0, **fluid))
+    s1 = driver.snapshot_with_walls(solver, dict(t=0.05, **fluid))
+    gate = np.asarray(solver.walls.body) == 1
+    assert gate.any()
+    lift = s1["x"][n:][gate, 1] - s0["x"][n:][gate, 1]
+    np.testing.assert_allclose(lift, 4.53 * 0.05, rtol=1e-5)
+    np.testing.assert_allclose(s1["u"][n:][gate, 1], 4.53, rtol=1e-6)
+    np.testing.assert_array_equal(s1["x"][n:][~gate], s0["x"][n:][~gate])  # the tank stays
+
+
+def test_choose_chunks():
+    for dt, end, out in [(2.4e-3, 1.0, 0.1), (2.4e-3, 1.0, 0.3), (3e-4, 1.2242, 0.02), (6.5e-3, 0.05, 0.025),
+                         (1e-4, 1.0, 0.5), (1e-5, 10.0, 0.013), (1e-3, 0.5, 2.0)]:
+        n, chunk, every = driver.choose_chunks(dt, end, out)
+        run_steps = -(-n // chunk) * chunk
+        assert 1 <= chunk <= 200 and every >= 1
+        assert run_steps * dt >= end - 1e-12  # the run reaches end_time ...
+        assert run_steps * dt <= end * 1.02 + dt  # ... without running far past it
+        if out < end:  # the snapshots come about every output_interval
+            assert abs(every * chunk * dt - out) <= 0.05 * out + dt
+
+
+def test_progress_line_rewrites_itself_on_a_terminal():
+    class Tty(_io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Tty()
+    p = driver.Progress(end_time=1.0, dt=0.01, n_steps=100, stream=stream)
+    for k, el in ((10, 5.0), (20, 6.0)):  # the first chunk includes the compilation
+        st = types.SimpleNamespace(step=k, t=k * 0.01)
+        p(st, types.SimpleNamespace(cg_iterations=np.array([10, 20])), el)
+    p.close()
+    text = stream.getvalue()
+    assert text.count("\r") == 2 and text.endswith("\n")
+    last = text.split("\r")[-1]
+    assert "t = 0.2000 s" in last and "20.0 %" in last and "CG  15.0" in last
+    assert "10.0 steps/s" in last and "ETA 0:00:08" in last  # 10 steps in the last second; 80 to go
+
+
+def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, capsys):
+    def failing_simulate(solver, state, params, n_steps, chunk=100, snapshot_every=1, progress=None):
+        hist = jisph.History()
+        hist.snapshots.append(dict(t=0.01, x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p)))
+        last = state.replace(t=state.t + 0.02)
+        raise jisph.RunFailed("non-finite values at step 4 (t = 0.03 s); output kept up to t = 0.02 s", hist, last)
+
+    monkeypatch.setattr(driver, "simulate", failing_simulate)
+    out = str(tmp_path / "failed")
+    rc = main(["run", "hydrostatic", "--set", *TINY, "--out", out, "--quiet"])
+    assert rc == 1
+    assert "non-finite values at step 4" in capsys.readouterr().err
+    run = read_run(out)
+    assert run["metadata"]["status"] == "failed" and "non-finite" in run["metadata"]["error"]
+    assert [round(s["t"], 6) for s in run["snapshots"]] == [0.0, 0.01, 0.02]
+    assert all(np.any(s["kind"] == 1) for s in run["snapshots"])
+    assert os.path.isfile(os.path.join(out, "scene.toml"))
