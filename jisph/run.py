@@ -59,9 +59,17 @@ def make_chunk(step: Callable, chunk: int):
     return run_chunk
 
 
+SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this multiple of the scene's velocity scale
+
+
 def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 100, snapshot_every: int = 1,
-             progress: Callable | None = None) -> tuple[State, History]:
-    """Advance ``n_steps`` steps (rounded up to whole chunks). Returns the final state and History."""
+             progress: Callable | None = None, speed_limit: float | None = SPEED_LIMIT) -> tuple[State, History]:
+    """Advance ``n_steps`` steps (rounded up to whole chunks). Returns the final state and History.
+
+    ``speed_limit``: a particle faster than ``speed_limit * scene.velocity_scale`` (e.g. 3 x 2.5 sqrt(gH)
+    in the dam break) means the run has gone unstable even if every value is still finite; the run
+    stops with ``RunFailed`` naming the step, the time and the particle. None disables the check.
+    """
     run_chunk = make_chunk(solver.step, chunk)
     hist = History()
     t0 = time.perf_counter()
@@ -86,6 +94,19 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
             raise RunFailed(
                 f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s); "
                 f"output kept up to t = {float(state.t):.6g} s", hist, state)
+        if speed_limit is not None:
+            u_max = speed_limit * float(solver.scene.velocity_scale)
+            ms = np.asarray(diag.max_speed)
+            if ms.max() > u_max:
+                bad = int(np.argmax(ms > u_max))
+                hist.wall_time = time.perf_counter() - t0
+                speeds = np.linalg.norm(np.asarray(new.u), axis=1)
+                worst = int(np.argmax(speeds))
+                raise RunFailed(
+                    f"unstable: speed {ms[bad]:.3g} m/s at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s) "
+                    f"exceeds {speed_limit:g} x the scene's velocity scale ({u_max:.3g} m/s); at the chunk's end the fastest "
+                    f"is fluid particle {worst} at x = {np.round(np.asarray(new.x)[worst], 4).tolist()}; "
+                    f"output kept up to t = {float(state.t):.6g} s", hist, state)
         res = float(jnp.max(diag.cg_residual))
         if res > 10 * solver.config.cg_tol:
             hist.warnings.append(f"t = {float(new.t):.4g} s: CG relative residual up to {res:.2e} (cg_tol {solver.config.cg_tol:g})")

@@ -67,3 +67,20 @@ def test_unconverged_pressure_solve_is_reported():
     params = jisph.default_params(scene)
     _, hist = jisph.simulate(solver, solver.init(params), params, 20, chunk=10, snapshot_every=0)
     assert any("CG relative residual" in w for w in hist.warnings)
+
+
+def test_a_run_gone_unstable_stops_with_step_time_and_particle_named():
+    import pytest
+
+    scene = _small_tank()
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    st = solver.init(params)
+    # one particle kicked to 20 m/s, ten times the scene's velocity scale sqrt(2 g H)
+    st = st.replace(u=st.u.at[5].set(jnp.asarray([0.0, 20.0])))
+    with pytest.raises(jisph.RunFailed, match=r"unstable: speed .* at step \d+ \(t = .*fluid particle \d+") as e:
+        jisph.simulate(solver, st, params, 40, chunk=10)
+    assert len(e.value.history.snapshots) == 0 and int(e.value.state.step) == 0  # kept up to the last good chunk
+    # the same kick passes with the check off
+    out, _ = jisph.simulate(solver, st, params, 10, chunk=10, speed_limit=None)
+    assert int(out.step) == 10
