@@ -10,6 +10,7 @@ BOUNDARIES = ("mvmrg", "pseudo_neumann")
 WALL_VELOCITIES = ("slip", "no_slip")
 MARKER_INTERPOLATIONS = ("corrected", "plain")
 SURFACE_PRESSURES = ("half_layer", "zero")
+NEGATIVE_PRESSURES = ("clamp", "keep")
 H_OVER_DX_RANGE = (1.0, 2.0)
 
 
@@ -28,6 +29,10 @@ class Config:
         rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
         2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
         top particle centres lie dx/2 below the physical surface) or ``"zero"``.
+    negative_pressure: ``"clamp"`` (default): the pressure gradient of the corrector uses max(p, 0) for fluid
+        and wall values (the PPE solution itself is kept, as the next warm start); ``"keep"`` uses p as
+        solved. Suction in thin, fast sheets ejected spray and made the 5 mm dam break explode (see
+        docs/method.md); hydrostatic pressures are positive, so still water is unaffected.
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
@@ -47,6 +52,7 @@ class Config:
     surface_density_ratio: float = 0.95
     surface_div_r: float | None = None
     surface_pressure: str = "half_layer"
+    negative_pressure: str = "clamp"
     h_over_dx_max: float = 1.6
     cfl: float = 0.2
     dt: float | None = None
@@ -63,6 +69,7 @@ class Config:
         check("wall_velocity", self.wall_velocity, WALL_VELOCITIES)
         check("marker_interpolation", self.marker_interpolation, MARKER_INTERPOLATIONS)
         check("surface_pressure", self.surface_pressure, SURFACE_PRESSURES)
+        check("negative_pressure", self.negative_pressure, NEGATIVE_PRESSURES)
         check("dtype", self.dtype, ("float32", "float64"))
         from .kernels import KERNELS
 

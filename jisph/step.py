@@ -367,8 +367,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             iters = info.iterations
 
         # 5. corrector with the renormalised gradient (fluid and per-pair wall pressures)
-        pj = jnp.where(is_wall_j, p_wall_pair, ops.gather(p, idx_fluid_only))
-        grad_p = ops.gradient(pf, v_all, p, pj, L)
+        p_i, p_f = p, p
+        if config.negative_pressure == "clamp":
+            # no fluid suction in the momentum equation (Config docs); the wall values keep their
+            # offset from their row's pressure, which carries the hydrostatic and Neumann data
+            p_f = jnp.maximum(p, 0.0)
+            p_wall_pair = p_wall_pair + (p_f - p)[:, None]
+        pj = jnp.where(is_wall_j, p_wall_pair, ops.gather(p_f, idx_fluid_only))
+        grad_p = ops.gradient(pf, v_all, p_f, pj, L)
         u_new = u_star - dt * grad_p / rho0
 
         # 6. positions and position corrections

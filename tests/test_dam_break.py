@@ -48,8 +48,8 @@ def test_no_particle_lost(coarse_run):
     assert state.x.shape[0] == scene.n_fluid
 
 
-@pytest.mark.xfail(strict=True, reason="open (dam-break issue): the first impact at dx = 20 mm pushes a "
-                   "particle 1.9 mm into the downstream wall at t* = 3.47")
+@pytest.mark.xfail(strict=True, reason="open (dam-break issue): the run-up at dx = 20 mm pushes one "
+                   "particle 1.7 mm into the tank wall at t* = 3.81")
 def test_no_particle_inside_a_wall(coarse_run):
     scene, solver, state, hist = coarse_run
     tank = scene.shapes[:1]  # the gate leaves the water; the tank must hold every particle

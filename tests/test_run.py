@@ -54,6 +54,8 @@ def test_bad_config_is_rejected_with_the_key_named():
         jisph.Config(boundary="neumann")
     with pytest.raises(ValueError, match="h_over_dx_max"):
         jisph.Config(h_over_dx_max=3.0)
+    with pytest.raises(ValueError, match="negative_pressure"):
+        jisph.Config(negative_pressure="cut")
     scene = _small_tank()
     with pytest.raises(ValueError, match="h_over_dx"):
         jisph.make_solver(scene, jisph.Config(), jisph.default_params(scene, h_over_dx=1.9))
