@@ -132,7 +132,7 @@ def lobovsky_dam_break(
     downstream wall at 3, 15, 30, 80 mm above the bed (centreline, 4.2 mm face)."""
     if dx <= 0 or water_height <= 0:
         raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")
-    if water_height >= 0.6:
+    if water_height > 0.6:
         raise ValueError(f"lobovsky_dam_break: water_height {water_height} m does not fit the 0.6 m tank")
     L, Ht, B, res = 1.61, 0.6, 0.15, 0.6
     z = (B,) if dim == 3 else ()

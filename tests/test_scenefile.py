@@ -199,7 +199,7 @@ def test_mistakes_in_the_file_itself_name_the_file_and_key(tmp_path):
         end_time = 0.5
         [parameters]
         dx = 0.04
-        water_height = 0.6
+        water_height = 0.65
         """, "too_high.toml")
     with pytest.raises(ValueError, match="too_high.toml") as ei:
         load_scene_file(f)
