@@ -55,12 +55,32 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True):
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
     tank = scene.shapes[:1]
     inside = max(int(np.sum(fluid_clearance(tank, s["x"]) < 0)) for s in hist.snapshots)
+    gate_inside, gate_dragged = gate_checks(scene, hist)
     res = dict(dim=dim, dx=dx, H=H, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
                wall_s=wall, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
-               inside_tank=inside, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
+               inside_tank=inside, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
                median_cg=float(np.median(hist.array("cg_iterations"))), sensors={})
     return scene, solver, state, hist, t_star, p_star, res
+
+
+def gate_checks(scene, hist):
+    """No particle may pass through or stick to the gate: the most fluid particles inside the moving
+    gate at any snapshot (exact distance to the box at its position), and the most lifted above the
+    initial water level within 2 dx of the gate while it moves up (fluid carried up with it)."""
+    gate = [b for b in scene.bodies if b.name == "gate"]
+    if not gate:
+        return 0, 0
+    body, H, dx = gate[0], scene.info["water_height"], scene.dx
+    inside = dragged = 0
+    for s in hist.snapshots:
+        off, vel, _ = (np.asarray(a) for a in body.motion(s["t"]))
+        x = s["x"] - off[None]  # in the gate's frame
+        phi, _ = body.shape.distance(x)
+        inside = max(inside, int(np.sum(phi < 0)))
+        if vel[1] > 0:
+            dragged = max(dragged, int(np.sum((phi < 2 * dx) & (s["x"][:, 1] > H + dx))))
+    return inside, dragged
 
 
 def main(argv=None):
@@ -96,7 +116,8 @@ def main(argv=None):
                f"   errors {row['arrival_error']:+.3f} t*, {100 * row['first_peak_error']:+.0f} %, {100 * row['impulse_error']:+.0f} %"
                if "exp_arrival" in row else "") +
               (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7]" if "band_fraction_2.4_7" in row else ""))
-    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']}, count conserved "
+    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']}, inside the gate "
+          f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
           f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step")
     with open(os.path.join(a.out, "summary.json"), "w") as f:

@@ -3,7 +3,7 @@ __version__ = "0.1.0"
 
 from . import effects, geometry, kernels, neighbors, operators, pressure, scenes, sensors
 from .config import Config, time_step
-from .run import History, RunFailed, simulate
+from .run import History, RunFailed, rollout, simulate
 from .scene import Body, Scene, Sensor
 from .state import Diagnostics, Params, State
 from .step import Solver, default_params, make_solver
@@ -11,5 +11,5 @@ from .step import Solver, default_params, make_solver
 __all__ = [
     "Body", "Config", "Diagnostics", "History", "Params", "RunFailed", "Scene", "Sensor", "Solver", "State",
     "default_params", "effects", "geometry", "kernels", "make_solver", "neighbors", "operators", "pressure",
-    "scenes", "sensors", "simulate", "time_step",
+    "rollout", "scenes", "sensors", "simulate", "time_step",
 ]

@@ -59,6 +59,35 @@ def make_chunk(step: Callable, chunk: int):
     return run_chunk
 
 
+def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: int | None = None):
+    """``n_steps`` of ``step`` under ``lax.scan``: pure, jittable and differentiable in ``params``.
+
+    Derivatives (``jax.grad`` of any scalar of the result) go through every step: the pressure solve
+    is differentiated implicitly (the CG adjoint, ``jisph.pressure``); the discrete choices of a step
+    (neighbour lists, free-surface flags, dry markers) are integers and booleans and are held fixed.
+    With ``chunk`` (a divisor of ``n_steps``) the steps run as checkpointed chunks (``jax.checkpoint``):
+    reverse mode then keeps one state per chunk and recomputes the steps inside a chunk, so memory
+    grows like n_steps / chunk + chunk states instead of n_steps. No re-allocation happens here: give
+    the state a neighbour list with room (``solver.reallocate(state, params, extra_capacity)``) and
+    check ``Diagnostics.overflow``. Returns (final state, Diagnostics stacked over the steps).
+    """
+
+    def one(s, _):
+        return step(s, params)
+
+    if chunk is None:
+        return jax.lax.scan(one, state, None, length=n_steps)
+    if n_steps % chunk:
+        raise ValueError(f"rollout: chunk {chunk} does not divide n_steps {n_steps}")
+
+    @jax.checkpoint
+    def run_chunk(s, _):
+        return jax.lax.scan(one, s, None, length=chunk)
+
+    out, diag = jax.lax.scan(run_chunk, state, None, length=n_steps // chunk)
+    return out, jax.tree_util.tree_map(lambda a: a.reshape((n_steps,) + a.shape[2:]), diag)
+
+
 SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this multiple of the scene's velocity scale
 
 
