@@ -1,4 +1,5 @@
-"""The pressure solve: Jacobi-preconditioned conjugate gradients with warm start.
+"""The pressure solve: preconditioned conjugate gradients (Jacobi, or a given preconditioner such as
+``jisph.multigrid``) with warm start.
 
 ``solve(matvec, b, x0, diag, ...)`` solves A x = b for a symmetric positive definite A given as a
 matrix-free ``matvec``. It is our own PCG (a ``lax.while_loop``) rather than
@@ -22,11 +23,17 @@ class SolveInfo(NamedTuple):
     residual: jnp.ndarray  # relative residual |b - A x| / max(|b|, tiny)
 
 
-def _pcg(matvec, b, x0, inv_diag, tol, atol, maxiter):
+def _pcg(matvec, b, x0, inv_diag, tol, atol, maxiter, precond=None):
+    """PCG from x0; the preconditioner is ``precond`` (r -> z, symmetric positive definite) or, if None,
+    Jacobi (z = inv_diag * r)."""
+    if precond is None:
+        def precond(r):
+            return inv_diag * r
+
     bnorm = jnp.sqrt(jnp.vdot(b, b))
     thresh = jnp.maximum(tol * bnorm, atol)
     r0 = b - matvec(x0)
-    z0 = inv_diag * r0
+    z0 = precond(r0)
     rz0 = jnp.vdot(r0, z0)
 
     def cond(c):
@@ -41,7 +48,7 @@ def _pcg(matvec, b, x0, inv_diag, tol, atol, maxiter):
         alpha = jnp.where(dad > 0, alpha, 0.0)  # breakdown: stop moving (residual check reports it)
         x = x + alpha * d
         r = r - alpha * ad
-        z = inv_diag * r
+        z = precond(r)
         rz_new = jnp.vdot(r, z)
         beta = rz_new / jnp.where(rz != 0, rz, 1.0)
         d = z + beta * d
@@ -54,9 +61,12 @@ def _pcg(matvec, b, x0, inv_diag, tol, atol, maxiter):
     return x, SolveInfo(k, res)
 
 
-def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000):
+def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000, precond=None):
     """Solve A x = b (A symmetric positive definite, ``diag`` its diagonal for Jacobi).
 
+    ``precond``: optional preconditioner r -> z (a fixed symmetric positive definite operator, e.g.
+    ``jisph.multigrid.multigrid_preconditioner``), used by the forward and the transpose solve; None:
+    Jacobi with ``diag``. It is not differentiated (build it from ``stop_gradient`` inputs).
     Returns (x, SolveInfo). Differentiable in b and in anything ``matvec`` closes over.
     """
     inv_diag = 1.0 / jnp.where(diag > 0, diag, 1.0)
@@ -64,10 +74,10 @@ def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000):
     x0 = lax.stop_gradient(x0)
 
     def _solve(mv, rhs):
-        return _pcg(mv, rhs, x0, inv_diag, tol, atol, maxiter)
+        return _pcg(mv, rhs, x0, inv_diag, tol, atol, maxiter, precond)
 
     def _solve_t(mv, rhs):  # the adjoint solve starts from zero
-        return _pcg(mv, rhs, jnp.zeros_like(rhs), inv_diag, tol, atol, maxiter)
+        return _pcg(mv, rhs, jnp.zeros_like(rhs), inv_diag, tol, atol, maxiter, precond)
 
     x, info = lax.custom_linear_solve(matvec, b, solve=_solve, transpose_solve=_solve_t, symmetric=True, has_aux=True)
     return x, info
