@@ -11,6 +11,7 @@ WALL_VELOCITIES = ("slip", "no_slip")
 MARKER_INTERPOLATIONS = ("corrected", "plain")
 SURFACE_PRESSURES = ("half_layer", "zero")
 NEGATIVE_PRESSURES = ("clamp", "keep")
+PRECONDITIONERS = ("multigrid", "jacobi")
 H_OVER_DX_RANGE = (1.0, 2.0)
 
 
@@ -23,6 +24,8 @@ class Config:
     wall_velocity: ``"slip"`` or ``"no_slip"`` (wall velocity from the markers, used by viscosity).
     marker_interpolation: ``"corrected"`` (Shepard of p_k + rho0 (g - a).(X_w - x_k): exact for
         hydrostatics) or ``"plain"`` (Shepard of p_k, then the hydrostatic offset marker -> wall).
+    preconditioner: of the CG pressure solve, ``"multigrid"`` (aggregation W-cycle on background cells,
+        ``jisph.multigrid``) or ``"jacobi"``.
     mvmrg_sweeps: deferred-correction sweeps per step (each one CG solve); sweep_relaxation: omega.
     cg_tol, cg_maxiter: relative residual target and iteration cap of each pressure solve.
     surface_density_ratio, surface_div_r: a fluid particle is on the free surface when both
@@ -33,6 +36,9 @@ class Config:
         and wall values (the PPE solution itself is kept, as the next warm start); ``"keep"`` uses p as
         solved. Suction in thin, fast sheets ejected spray and made the 5 mm dam break explode (see
         docs/method.md); hydrostatic pressures are positive, so still water is unaffected.
+    max_gradient_gain: the renormalisation matrix of the gradient amplifies no direction more than this
+        (singular values of the moment matrix floored at its inverse; None: no bound, only isolated
+        particles fall back to the identity).
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
@@ -48,11 +54,13 @@ class Config:
     mvmrg_sweeps: int = 1
     sweep_relaxation: float = 1.0
     cg_tol: float = 1e-5
+    preconditioner: str = "multigrid"
     cg_maxiter: int = 500
     surface_density_ratio: float = 0.95
     surface_div_r: float | None = None
     surface_pressure: str = "half_layer"
     negative_pressure: str = "clamp"
+    max_gradient_gain: float | None = None
     h_over_dx_max: float = 1.6
     cfl: float = 0.2
     dt: float | None = None
@@ -70,6 +78,7 @@ class Config:
         check("marker_interpolation", self.marker_interpolation, MARKER_INTERPOLATIONS)
         check("surface_pressure", self.surface_pressure, SURFACE_PRESSURES)
         check("negative_pressure", self.negative_pressure, NEGATIVE_PRESSURES)
+        check("preconditioner", self.preconditioner, PRECONDITIONERS)
         check("dtype", self.dtype, ("float32", "float64"))
         from .kernels import KERNELS
 
@@ -77,6 +86,8 @@ class Config:
         lo, hi = H_OVER_DX_RANGE
         if not (lo <= self.h_over_dx_max <= hi):
             raise ValueError(f"Config.h_over_dx_max = {self.h_over_dx_max} outside the supported range [{lo}, {hi}]")
+        if self.max_gradient_gain is not None and not self.max_gradient_gain >= 1.0:
+            raise ValueError(f"Config.max_gradient_gain must be >= 1 or None, got {self.max_gradient_gain}")
         if self.mvmrg_sweeps < 0:
             raise ValueError(f"Config.mvmrg_sweeps must be >= 0, got {self.mvmrg_sweeps}")
         if not (0.0 < self.sweep_relaxation <= 1.0):

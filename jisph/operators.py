@@ -94,15 +94,22 @@ def position_divergence(p: Pairs, vj):
     return -jnp.sum(vj * jnp.sum(p.xij * p.gradw, axis=-1), axis=1)
 
 
-def renormalisation(p: Pairs, vj, det_min=1e-3):
+def renormalisation(p: Pairs, vj, det_min=1e-3, max_gain=None):
     """Gradient correction matrices L_i = [sum_j V_j (x_j - x_i) (x) grad W_ij]^-1.
 
     With L_i, ``gradient`` is exact for linear fields wherever the support is not degenerate. Where the
     moment matrix is nearly singular (|det| < det_min, isolated particles) the identity is used.
+    ``max_gain``: if given, the singular values of the moment matrix are floored at 1 / max_gain
+    before inverting, so L_i amplifies no direction more than max_gain times (a full support has
+    singular values 1, a flat free surface about 1/2); sparse supports are then only partly corrected.
     """
     b = jnp.einsum("nk,nkd,nke->nde", vj, -p.xij, p.gradw)
     dim = b.shape[-1]
     eye = jnp.eye(dim, dtype=b.dtype)
+    if max_gain is not None:
+        u, s, vt = jnp.linalg.svd(b)
+        inv_s = 1.0 / jnp.maximum(s, 1.0 / max_gain)
+        return jnp.einsum("nji,nj,nkj->nik", vt, inv_s, u)
     det = jnp.linalg.det(b)
     ok = jnp.abs(det) > det_min
     b_safe = jnp.where(ok[:, None, None], b, eye)

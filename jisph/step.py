@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import operators as ops
-from . import pressure
+from . import multigrid, pressure
 from .config import Config, H_OVER_DX_RANGE, time_step
 from .geometry import WallParticles, wall_particles
 from .kernels import get_kernel
@@ -174,6 +174,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     cutoff = kernel.support * config.h_over_dx_max * dx
     skin = config.skin * dx
     search = make_neighbor_search(dlo, dhi, cutoff, skin)
+    # background cells of the multigrid preconditioner: a pair joins neighbouring cells only
+    grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.preconditioner == "multigrid" else None
     offsets = jnp.asarray(_lattice_offsets(dim, int(math.ceil(kernel.support * config.h_over_dx_max)) + 1) * dx, dtype)
 
     xw0 = jnp.asarray(walls.x, dtype)
@@ -271,7 +273,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         grad_c = ops.concentration_gradient(pf, v_all)
         normal_fluid = -grad_c / jnp.sqrt(jnp.sum(grad_c**2, -1, keepdims=True) + (1e-6 / dx) ** 2)
         near_surf = surface | ops.max_over_neighbors(pf, ops.gather(surface, idx_fluid_only) & is_fluid_j)
-        L = ops.renormalisation(pf, v_all)
+        L = ops.renormalisation(pf, v_all, max_gain=config.max_gradient_gain)
         a_all = 2.0 * v_all * pf.f  # a_ij = 4 m F / (rho_i + rho_j) with rho = rho0
         a_f = jnp.where(is_fluid_j, a_all, 0.0)
         a_w = a_all - a_f
@@ -339,9 +341,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             dry = compl_m < config.dry_threshold
             return jnp.where(dry, 0.0, pw), dry
 
+        if grids is not None:  # rebuilt from this step's matrix (not differentiated)
+            precond = multigrid.multigrid_preconditioner(grids, x, idx_fluid_only, a_f, diag, interior)
+        else:
+            precond = None
+
         def solve(rhs, p0):
             b = jnp.where(interior, rhs, diag * p_surf)
-            return pressure.solve(matvec, b, p0, diag, tol=config.cg_tol, maxiter=config.cg_maxiter)
+            return pressure.solve(matvec, b, p0, diag, tol=config.cg_tol, maxiter=config.cg_maxiter, precond=precond)
 
         p0 = jnp.where(interior, state.p, p_surf)
         if mvmrg:

@@ -104,3 +104,25 @@ def test_linear_mls_exact_at_one_sided_points():
     # Shepard is biased at a one-sided support (the reason markers use corrected values)
     assert np.max(np.abs(np.asarray(shep) - (probes @ np.array([2.0, -5.0]) + 1.0))) > 1e-3
     assert np.all(np.asarray(compl) < 0.8)
+
+
+def test_bounded_renormalisation_leaves_full_and_half_supports_exact_and_caps_sparse_ones():
+    pts = _cloud(2, 0.1)
+    h = 1.3 * DX
+    p, _ = _pairs(pts, h)
+    v = jnp.where(p.mask, DX**2, 0.0)
+    c = np.array([3.0, -2.0])
+    f = jnp.asarray(pts @ c)
+    L_free = ops.renormalisation(p, v)
+    L_cap = ops.renormalisation(p, v, max_gain=5.0)
+    g = np.asarray(ops.gradient(p, v, f, ops.gather(f, p.idx), L_cap))
+    # the interior, the edges and the corners (singular values ~1, ~1/2, ~1/4) stay exact
+    np.testing.assert_allclose(g, np.broadcast_to(c, g.shape), rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(L_cap), np.asarray(L_free), rtol=1e-4, atol=1e-5)
+    # a sparse support (one row keeps 2 of its neighbours): uncapped L amplifies a lot, capped <= 3
+    keep = jnp.zeros_like(p.mask).at[:, :3].set(True) & p.mask
+    v_sparse = jnp.where(keep, DX**2, 0.0)
+    s_free = np.linalg.svd(np.asarray(ops.renormalisation(p, v_sparse)), compute_uv=False).max(-1)
+    s_cap = np.linalg.svd(np.asarray(ops.renormalisation(p, v_sparse, max_gain=5.0)), compute_uv=False).max(-1)
+    assert s_free.max() > 10.0
+    assert s_cap.max() <= 5.0 + 1e-4
