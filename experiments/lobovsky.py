@@ -30,10 +30,10 @@ WINDOW = 0.5  # t* after arrival over which the first peak and impulse are taken
 SMOOTH = 0.02  # t* moving-average width before comparing with the band
 
 
-def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True):
+def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None):
     scene = jisph.scenes.lobovsky_dam_break(dim=dim, dx=dx, water_height=H, gate_speed=gate_speed)
     params = jisph.default_params(scene)
-    config = jisph.Config(h_over_dx_max=1.4)
+    config = jisph.Config(h_over_dx_max=1.4, **(config_overrides or {}))
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]
     n = int(math.ceil(t_end_star * T / solver.dt))
@@ -48,15 +48,22 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True):
                   f"CG {float(np.mean(np.asarray(diag.cg_iterations))):.0f} it/step", flush=True)
 
     t0 = time.perf_counter()
-    state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=chunk,
-                                 snapshot_every=snap_every, progress=progress)
+    failed = None
+    try:
+        state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=chunk,
+                                     snapshot_every=snap_every, progress=progress)
+    except jisph.RunFailed as e:  # report what was computed up to the last good chunk
+        failed, state, hist = str(e), e.state, e.history
+        print(f"RUN FAILED: {failed}", flush=True)
+        np.savez(os.path.join(out, "failed_state.npz"), x=np.asarray(state.x), u=np.asarray(state.u),
+                 p=np.asarray(state.p), t=float(state.t))
     wall = time.perf_counter() - t0
     t_star = hist.array("t") / T
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
     tank = scene.shapes[:1]
     inside = max(int(np.sum(fluid_clearance(tank, s["x"]) < 0)) for s in hist.snapshots)
     gate_inside, gate_dragged = gate_checks(scene, hist)
-    res = dict(dim=dim, dx=dx, H=H, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
+    res = dict(dim=dim, dx=dx, H=H, failed=failed, t_end_reached=float(state.t) / T, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
                wall_s=wall, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
                inside_tank=inside, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
@@ -91,11 +98,18 @@ def main(argv=None):
     ap.add_argument("--paper3d", action="store_true", help="3-D, H = 600 mm (seed paper §3.2), no experiment")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/lobovsky")
+    ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="jisph.Config fields, e.g. max_gradient_gain=3 cg_tol=1e-4 (values read as TOML)")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
     gate = a.gate_speed if a.gate_speed > 0 else None
-    scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, a.out, 1.87)
+    import tomllib
+
+    overrides = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)}
+    scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, a.out, 1.87,
+                                                          config_overrides=overrides)
+    res["config"] = overrides
     names = [s.name for s in scene.sensors]
     exp = None if a.paper3d else load_lobovsky(a.data)
     for k, name in enumerate(names):
@@ -109,13 +123,19 @@ def main(argv=None):
                        first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1)
         if exp is not None and name == "sensor2":
             b = exp["sensor2_band"]
-            row["band_fraction_2.4_7"] = traces.band_fraction(t_star, ps, b["t"], b["lo"], b["hi"], (2.4, min(7.0, a.t_end)))
+            t_hi = min(7.0, a.t_end, res["t_end_reached"])  # a failed run: up to where it got
+            row["band_fraction_2.4_7"] = traces.band_fraction(t_star, ps, b["t"], b["lo"], b["hi"], (2.4, t_hi))
+            # the same, counting the part of [2.4, 7] a failed run did not reach as outside the band
+            row["band_fraction_of_full_window"] = row["band_fraction_2.4_7"] * max(0.0, t_hi - 2.4) / (min(7.0, a.t_end) - 2.4)
         res["sensors"][name] = row
         print(f"{name}: arrival t* {ta:.3f}  first peak p* {pk:.3f}  impulse {imp:.4f}" +
               (f"   experiment {row['exp_arrival']:.3f} / {row['exp_first_peak']:.3f} / {row['exp_impulse']:.4f}"
                f"   errors {row['arrival_error']:+.3f} t*, {100 * row['first_peak_error']:+.0f} %, {100 * row['impulse_error']:+.0f} %"
                if "exp_arrival" in row else "") +
               (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7]" if "band_fraction_2.4_7" in row else ""))
+    if res["failed"]:
+        print(f"run failed at t* {res['t_end_reached']:.2f}; sensor-2 band fraction over the whole window "
+              f"{100 * res['sensors'].get('sensor2', {}).get('band_fraction_of_full_window', float('nan')):.0f} %")
     print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']}, inside the gate "
           f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
@@ -153,13 +173,17 @@ def plot(out, scene, hist, t_star, p_star, names, exp, solver):
     fig, axes = plt.subplots(2, 2, figsize=(12, 5))
     for ax, ts in zip(axes.ravel(), (1.0, 1.87, 3.0, 6.0)):
         s = min(snaps, key=lambda sn: abs(sn["t"] / T - ts))
-        x = s["x"]
-        sc = ax.scatter(x[:, 0], x[:, 1], c=s["p"] / (scene.rho0 * 9.81 * scene.info["water_height"]), s=1, cmap="jet", vmin=0, vmax=1.2)
+        x, p = s["x"], s["p"]
+        if scene.dim == 3:  # the centre plane: particles within dx of z = B / 2
+            keep = np.abs(x[:, 2] - 0.075) < scene.dx
+            x, p = x[keep], p[keep]
+        sc = ax.scatter(x[:, 0], x[:, 1], c=p / (scene.rho0 * 9.81 * scene.info["water_height"]), s=1 if scene.dim == 2 else 6,
+                        cmap="jet", vmin=0, vmax=1.2)
         ax.set_title(f"t* = {s['t'] / T:.2f}")
         ax.set_aspect("equal")
         ax.set_xlim(0, 1.61)
         ax.set_ylim(0, 0.6)
-    fig.colorbar(sc, ax=axes.ravel().tolist(), label="p*")
+    fig.colorbar(sc, ax=axes.ravel().tolist(), label="p* = p / (rho g H)" + (", centre plane" if scene.dim == 3 else ""))
     fig.savefig(os.path.join(out, "snapshot.png"), dpi=100)
     plt.close(fig)
     print(f"wrote {out}/summary.json, sensors.png, snapshot.png")
