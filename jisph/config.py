@@ -39,6 +39,9 @@ class Config:
     max_gradient_gain: the renormalisation matrix of the gradient amplifies no direction more than this
         (singular values of the moment matrix floored at its inverse; None: no bound, only isolated
         particles fall back to the identity).
+    wall_guard: put a fluid particle that ends a step inside a wall particle's cell, behind its surface,
+        back on the surface and remove its approach velocity (counted per step in
+        ``Diagnostics.wall_corrections``); False only reports the depth (``Diagnostics.penetration``).
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
@@ -61,6 +64,7 @@ class Config:
     surface_pressure: str = "half_layer"
     negative_pressure: str = "clamp"
     max_gradient_gain: float | None = None
+    wall_guard: bool = True
     h_over_dx_max: float = 1.6
     cfl: float = 0.2
     dt: float | None = None

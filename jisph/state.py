@@ -71,7 +71,8 @@ class Diagnostics:
     cg_residual: jnp.ndarray  # relative residual of the last solve
     max_speed: jnp.ndarray
     n_surface: jnp.ndarray
-    penetration: jnp.ndarray  # deepest fluid particle behind a wall particle's tangent plane (m), >0 bad
+    penetration: jnp.ndarray  # deepest fluid particle inside a solid at the step's end, before the wall guard (m)
+    wall_corrections: jnp.ndarray  # fluid particles the wall guard put back on a wall surface this step
     overflow: jnp.ndarray  # neighbour-list capacity exceeded
     finite: jnp.ndarray  # all fluid values finite
     sensors: Any  # sensor pressures (Pa) or None

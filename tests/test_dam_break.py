@@ -48,10 +48,33 @@ def test_no_particle_lost(coarse_run):
     assert state.x.shape[0] == scene.n_fluid
 
 
-@pytest.mark.xfail(strict=True, reason="open (dam-break issue): the run-up at dx = 20 mm pushes one "
-                   "particle 1.7 mm into the tank wall at t* = 3.81")
 def test_no_particle_inside_a_wall(coarse_run):
     scene, solver, state, hist = coarse_run
     tank = scene.shapes[:1]  # the gate leaves the water; the tank must hold every particle
     for snap in hist.snapshots:
-        assert np.all(fluid_clearance(tank, snap["x"]) > 0)
+        assert np.all(fluid_clearance(tank, snap["x"]) > -1e-6)
+    # (without the wall guard one run put a particle 1.7 mm into the wall at t* 3.81; whether the
+    # guard fires in this run depends on rounding, so its count is tested on a made case below)
+
+
+def test_wall_guard_moves_a_particle_out_of_the_floor_but_not_one_beside_a_convex_corner():
+    import jax.numpy as jnp
+
+    dx = 0.04
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3)
+    params = jisph.default_params(scene)
+    gate_top = 0.3 + 0.1
+    moved = {}
+    for guard in (True, False):
+        solver = jisph.make_solver(scene, jisph.Config(wall_guard=guard), params)
+        st = solver.init(params)
+        x = st.x.at[0].set(jnp.asarray([0.3, -0.25 * dx]))  # inside the floor
+        x = x.at[1].set(jnp.asarray([0.6 - 0.3 * dx, gate_top + 0.3 * dx]))  # beside the gate's top corner
+        st = solver.reallocate(st.replace(x=x), params, extra_capacity=8)
+        new, diag = solver.step(st, params)
+        moved[guard] = np.asarray(new.x)
+        if guard:
+            assert int(diag.wall_corrections) >= 1
+            assert float(diag.penetration) > 0.2 * dx  # the depth before the guard is reported
+    assert moved[True][0, 1] >= -1e-6 and moved[False][0, 1] < -0.1 * dx
+    np.testing.assert_allclose(moved[True][1], moved[False][1], atol=1e-7)  # fluid beside the corner stays
