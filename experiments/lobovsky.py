@@ -30,9 +30,10 @@ WINDOW = 0.5  # t* after arrival over which the first peak and impulse are taken
 SMOOTH = 0.02  # t* moving-average width before comparing with the band
 
 
-def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None):
+def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None,
+        params_overrides=None):
     scene = jisph.scenes.lobovsky_dam_break(dim=dim, dx=dx, water_height=H, gate_speed=gate_speed)
-    params = jisph.default_params(scene)
+    params = jisph.default_params(scene, **(params_overrides or {}))
     config = jisph.Config(h_over_dx_max=1.4, **(config_overrides or {}))
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]
@@ -61,11 +62,13 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
     t_star = hist.array("t") / T
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
     tank = scene.shapes[:1]
-    inside = max(int(np.sum(fluid_clearance(tank, s["x"]) < 0)) for s in hist.snapshots)
+    clear = [fluid_clearance(tank, s["x"]) for s in hist.snapshots]
+    inside = max(int(np.sum(c < 0)) for c in clear)
+    deepest = -min(0.0, min(float(c.min()) for c in clear))  # m behind the tank's wall surface
     gate_inside, gate_dragged = gate_checks(scene, hist)
     res = dict(dim=dim, dx=dx, H=H, failed=failed, t_end_reached=float(state.t) / T, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
                wall_s=wall, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
-               inside_tank=inside, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
+               inside_tank=inside, deepest_in_tank_mm=1000 * deepest, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
                median_cg=float(np.median(hist.array("cg_iterations"))), sensors={})
     return scene, solver, state, hist, t_star, p_star, res
@@ -100,16 +103,21 @@ def main(argv=None):
     ap.add_argument("--out", default="results/lobovsky")
     ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
                     help="jisph.Config fields, e.g. max_gradient_gain=3 cg_tol=1e-4 (values read as TOML)")
+    ap.add_argument("--params", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="jisph.default_params arguments: h_over_dx, marker_scale, relaxation_time")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
     gate = a.gate_speed if a.gate_speed > 0 else None
     import tomllib
 
-    overrides = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)}
+    def parse(kvs):
+        return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
+
+    overrides, p_over = parse(a.config), parse(a.params)
     scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, a.out, 1.87,
-                                                          config_overrides=overrides)
-    res["config"] = overrides
+                                                          config_overrides=overrides, params_overrides=p_over)
+    res["config"], res["params"] = overrides, p_over
     names = [s.name for s in scene.sensors]
     exp = None if a.paper3d else load_lobovsky(a.data)
     for k, name in enumerate(names):
@@ -136,7 +144,7 @@ def main(argv=None):
     if res["failed"]:
         print(f"run failed at t* {res['t_end_reached']:.2f}; sensor-2 band fraction over the whole window "
               f"{100 * res['sensors'].get('sensor2', {}).get('band_fraction_of_full_window', float('nan')):.0f} %")
-    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']}, inside the gate "
+    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']} (deepest {res['deepest_in_tank_mm']:.2f} mm), inside the gate "
           f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
           f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step")
