@@ -32,9 +32,10 @@ class Config:
         rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
         2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
         top particle centres lie dx/2 below the physical surface) or ``"zero"``.
-    negative_pressure: ``"clamp"`` (default): the pressure gradient of the corrector uses max(p, 0) for fluid
-        and wall values (the PPE solution itself is kept, as the next warm start); ``"keep"`` uses p as
-        solved. Suction in thin, fast sheets ejected spray and made the 5 mm dam break explode (see
+    negative_pressure: ``"clamp"`` (default): the pressure gradient of the corrector uses max(p, 0) for the
+        fluid values, and each wall value keeps its offset from its row's pressure (the hydrostatic and
+        Neumann data; it may stay negative); the PPE solution itself is kept, as the next warm start.
+        ``"keep"`` uses p as solved. Suction in thin, fast sheets ejected spray and made the 5 mm dam break explode (see
         docs/method.md); hydrostatic pressures are positive, so still water is unaffected.
     max_gradient_gain: the renormalisation matrix of the gradient amplifies no direction more than this
         (singular values of the moment matrix floored at its inverse; None: no bound, only isolated

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from .kernels import Kernel
@@ -107,9 +108,11 @@ def renormalisation(p: Pairs, vj, det_min=1e-3, max_gain=None):
     dim = b.shape[-1]
     eye = jnp.eye(dim, dtype=b.dtype)
     if max_gain is not None:
-        u, s, vt = jnp.linalg.svd(b)
-        inv_s = 1.0 / jnp.maximum(s, 1.0 / max_gain)
-        return jnp.einsum("nji,nj,nkj->nik", vt, inv_s, u)
+        # the floor from a constant copy (the SVD's derivative is NaN at equal singular values, as
+        # in every full support), added to b itself: exact, and differentiable, where it is not active
+        u, s, vt = jnp.linalg.svd(jax.lax.stop_gradient(b))
+        lift = jnp.maximum(s, 1.0 / max_gain) - s
+        return jnp.linalg.inv(b + jnp.einsum("nij,nj,njk->nik", u, lift, vt))
     det = jnp.linalg.det(b)
     ok = jnp.abs(det) > det_min
     b_safe = jnp.where(ok[:, None, None], b, eye)

@@ -99,6 +99,8 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
     in the dam break) means the run has gone unstable even if every value is still finite; the run
     stops with ``RunFailed`` naming the step, the time and the particle. None disables the check.
     """
+    if chunk < 1 or n_steps < 0:
+        raise ValueError(f"simulate: chunk must be >= 1 and n_steps >= 0 (got chunk={chunk}, n_steps={n_steps})")
     run_chunk = make_chunk(solver.step, chunk)
     hist = History()
     t0 = time.perf_counter()

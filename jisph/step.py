@@ -181,6 +181,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     xw0 = jnp.asarray(walls.x, dtype)
     dw = jnp.asarray(walls.depth, dtype)
     nw = jnp.asarray(walls.normal, dtype)
+    surface_offset = dw[:, None] * nw  # wall particle -> its surface point
+    surface_points = xw0 + surface_offset  # at rest (moving bodies add their offset)
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -374,7 +376,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             iters = info.iterations
 
         # 5. corrector with the renormalised gradient (fluid and per-pair wall pressures)
-        p_i, p_f = p, p
+        p_f = p
         if config.negative_pressure == "clamp":
             # no fluid suction in the momentum equation (Config docs); the wall values keep their
             # offset from their row's pressure, which carries the hydrostatic and Neumann data
@@ -390,13 +392,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             with jax.named_scope(e.name):
                 x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
 
-        # 7. wall guard: a fluid particle that ends the step inside the lattice cell of a wall
+        # 6b. wall guard (docs/method.md): a fluid particle that ends the step inside the lattice cell of a wall
         # particle and behind that particle's surface plane is inside the solid; it is put back on
         # the plane and its approach velocity removed (counted in Diagnostics.wall_corrections).
         # The cell test (|x - X_w| <= dx/2 per axis) keeps convex solid corners right, where the
         # nearest wall particle's plane alone would also claim fluid beside the corner.
-        xw1, uw1, _ = wall_state(t + dt) if any_moving else (xw, uw, None)  # walls at the step's end
-        sp_pair = ops.gather(xw1 + dw[:, None] * nw, idx_wall_local)
+        t_new = ((state.step + 1) * dt).astype(dtype)  # no float32 drift from summing dt
+        xw1, uw1, _ = wall_state(t_new)  # walls at the step's end
+        sp_pair = ops.gather(xw1 + surface_offset if any_moving else surface_points, idx_wall_local)
         xw_pair = ops.gather(xw1, idx_wall_local)
         off_new = x_new[:, None, :] - xw_pair
         in_cell = is_wall_j & jnp.all(jnp.abs(off_new) <= 0.5 * dx * (1 + 1e-4), axis=-1)
@@ -405,18 +408,18 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         k_in = jnp.argmax(behind, axis=1)
         depth_in = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
         inside = depth_in > 0
+        depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
         n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
         uw1_in = ops.gather(uw1, jnp.take_along_axis(idx_wall_local, k_in[:, None], 1)[:, 0])
         u_rel_n = jnp.sum((u_new - uw1_in) * n_in, -1)
         if config.wall_guard:
-            x_new = jnp.where(inside[:, None], x_new + depth_in[:, None] * n_in, x_new)
+            x_new = x_new + depth_in[:, None] * n_in
             u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
 
         p_wall, _ = marker_values(p)
-        t_new = ((state.step + 1) * dt).astype(dtype)  # no float32 drift from summing dt
 
         # diagnostics
-        pen = jnp.where(inside, depth_in, 0.0)  # before the wall guard
+        pen = depth_in  # before the wall guard
         finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(p))
         if n_sensors:
             sens = sensor_pressures(sample_pts, sample_owner, n_sensors, x, p, kernel, h, volume, rho0, g_j)
@@ -429,7 +432,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             max_speed=jnp.sqrt(jnp.max(jnp.sum(u_new**2, -1))),
             n_surface=jnp.sum(surface),
             penetration=jnp.max(pen),
-            wall_corrections=jnp.sum(inside) if config.wall_guard else jnp.zeros((), jnp.int32),
+            wall_corrections=(jnp.sum(inside) if config.wall_guard else jnp.zeros(())).astype(jnp.int32),
             overflow=nbrs.did_buffer_overflow,
             finite=finite,
             sensors=sens,

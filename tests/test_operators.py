@@ -126,3 +126,19 @@ def test_bounded_renormalisation_leaves_full_and_half_supports_exact_and_caps_sp
     s_cap = np.linalg.svd(np.asarray(ops.renormalisation(p, v_sparse, max_gain=5.0)), compute_uv=False).max(-1)
     assert s_free.max() > 10.0
     assert s_cap.max() <= 5.0 + 1e-4
+
+
+def test_bounded_renormalisation_is_differentiable_at_a_full_support():
+    import jax
+
+    pts = _cloud(2, 0.0)
+    h = 1.3 * DX
+    p, _ = _pairs(pts, h)
+
+    def total(scale):
+        v = jnp.where(p.mask, scale * DX**2, 0.0)
+        return jnp.sum(ops.renormalisation(p, v, max_gain=3.0))
+
+    g = float(jax.grad(total)(1.0))
+    # L scales as 1/scale wherever the floor is inactive (most rows): d/ds sum(L) ~ -sum(L)
+    assert np.isfinite(g) and g < 0
