@@ -270,6 +270,11 @@ class _Checker:
                 key = f"{prefix}.{k}" if prefix else k
                 raise self.error(key, "unknown key; allowed: " + ", ".join(allowed))
 
+    def fields(self, table, fields, prefix):
+        """Check ``table``'s keys against ``fields`` (name -> (type, default)) and coerce its values."""
+        self.keys(table, tuple(fields), prefix)
+        return {k: self.value(v, f"{prefix}.{k}", *fields[k]) for k, v in table.items()}
+
     def table(self, data, key):
         v = data.get(key, {})
         if not isinstance(v, dict):
@@ -387,24 +392,14 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
     # builder arguments
     builder = SCENES[name]
     bparams = builder_parameters(builder)
-    ptab = ck.table(data, "parameters")
-    ck.keys(ptab, tuple(bparams), "parameters")
-    kwargs = {}
-    for k, v in ptab.items():
-        tp, default = bparams[k]
-        kwargs[k] = ck.value(v, f"parameters.{k}", tp, default)
+    kwargs = ck.fields(ck.table(data, "parameters"), bparams, "parameters")
     if "dim" in kwargs and kwargs["dim"] not in (2, 3):
         raise ck.error("parameters.dim", f"must be 2 or 3, got {kwargs['dim']}")
     resolved = {k: (kwargs[k] if k in kwargs else d) for k, (_, d) in bparams.items()}
 
     # config
     cfields = config_fields()
-    ctab = ck.table(data, "config")
-    ck.keys(ctab, tuple(cfields), "config")
-    ckw = {}
-    for k, v in ctab.items():
-        tp, default = cfields[k]
-        ckw[k] = ck.value(v, f"config.{k}", tp, default)
+    ckw = ck.fields(ck.table(data, "config"), cfields, "config")
     for k, v in ckw.items():  # name the field Config rejects
         try:
             Config(**{k: v})
@@ -450,8 +445,7 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
         if not isinstance(val, dict):
             raise ck.error(key, f"expected a table of parameters, true or false; got {_type_name(val)} {val!r}")
         eparams = effect_parameters(ename)
-        ck.keys(val, tuple(eparams), key)
-        eff_args[ename] = {k: ck.value(v, f"{key}.{k}", *eparams[k]) for k, v in val.items()}
+        eff_args[ename] = ck.fields(val, eparams, key)
 
     # sensors: structure checked now, dimension after the build
     sens_data = data.get("sensors")
