@@ -3,11 +3,16 @@
     jisph run SCENE_OR_FILE [--set key=value ...] [--out DIR] [--quiet]
     jisph scenes
     jisph plot DIR [--data DATA_DIR]
+    jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--out DIR]
 
 ``run`` takes a scene file (see jisph.scenefile for the format) or a bare scene name, writes run.h5,
 run.xdmf (ParaView), sensors.csv and scene.toml into DIR (default runs/<name>-<timestamp>) and prints
 DIR on stdout; progress goes to stderr. Exit status: 0 done, 1 the run failed (partial output written),
 2 a bad scene file, override or argument, 130 interrupted.
+
+``calibrate`` fits parameters of a scene file to measured sensor traces (jisph.calibrate): DATA is
+SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes history.csv,
+calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png.
 """
 from __future__ import annotations
 
@@ -22,6 +27,8 @@ EXAMPLES = """examples:
   jisph run scenes/lobovsky_H300_2d.toml --set parameters.dx=0.01 --out runs/lob10
   jisph run hydrostatic --set end_time=0.5 parameters.dx=0.02 config.boundary=pseudo_neumann
   jisph plot runs/lob10
+  jisph calibrate scenes/lobovsky_H300_2d.toml ../shared/data --set parameters.dx=0.02 end_time=0.6 \
+      --fit h_over_dx=1.1:1.6 marker_scale=0.5:1.5 --iterations 10 --out runs/cal
 """
 
 
@@ -41,7 +48,138 @@ def _parser():
     p.add_argument("run_dir", metavar="DIR")
     p.add_argument("--data", metavar="DATA_DIR", default=None,
                    help="directory holding lobovsky2014_H300/ (default ../shared/data)")
+    c = sub.add_parser("calibrate", help="fit parameters of a scene file to measured sensor traces",
+                       description="Fit continuous parameters (h_over_dx, marker_scale, relaxation_time, "
+                       "effects.NAME.PARAM) of a scene file to sensor data by gradients through the run (optax).")
+    c.add_argument("scene", metavar="SCENE_FILE")
+    c.add_argument("data", metavar="DATA", nargs="+", help="SENSOR=FILE (columns t, p) or a directory holding "
+                   "lobovsky2014_H300/ (sensors 2 and 4)")
+    c.add_argument("--fit", metavar="PATH=LO:HI", nargs="+", action="extend", default=[],
+                   help="parameters and bounds (default h_over_dx=1.0:<config.h_over_dx_max> marker_scale=0.5:1.5)")
+    c.add_argument("--set", dest="overrides", metavar="KEY=VALUE", nargs="+", action="extend", default=[],
+                   help="override a key of the scene file (end_time sets the simulated window)")
+    c.add_argument("--loss", choices=["smoothed", "shift", "impact"], default="smoothed")
+    c.add_argument("--width", type=float, default=0.02, help="smoothing (units of the scene's time scale)")
+    c.add_argument("--max-shift", type=float, default=0.1, help="'shift' loss: largest time shift")
+    c.add_argument("--window", metavar="SENSOR=T0:T1", nargs="+", action="extend", default=[],
+                   help="'impact' loss: an impact window per sensor (units of the time scale)")
+    c.add_argument("--units", choices=["si", "scaled"], default="si", help="units of SENSOR=FILE data")
+    c.add_argument("--optimizer", choices=["adam", "lbfgs"], default="adam")
+    c.add_argument("--lr", type=float, default=0.05, help="adam learning rate on the normalised parameters")
+    c.add_argument("--iterations", type=int, default=20)
+    c.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/calibrate-<timestamp>)")
+    c.add_argument("--quiet", action="store_true")
     return ap
+
+
+def _parse_fit(items, h_max):
+    fit = {}
+    for it in items or [f"h_over_dx=1.0:{h_max}", "marker_scale=0.5:1.5"]:
+        try:
+            path, rng = it.split("=", 1)
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ValueError(f"--fit {it!r}: expected PATH=LO:HI, e.g. h_over_dx=1.1:1.6") from None
+        fit[path] = (lo, hi)
+    return fit
+
+
+def cmd_calibrate(a):
+    import json
+    import os
+
+    import numpy as np
+    import optax
+
+    from . import calibrate as cal
+    from .scenefile import build, dump_toml, load_scene_file
+
+    err = sys.stderr
+    say = (lambda *m: None) if a.quiet else (lambda *m: print(*m, file=err, flush=True))
+    try:
+        spec = load_scene_file(a.scene, a.overrides)
+        fit = _parse_fit(a.fit, spec.config.h_over_dx_max)
+        solver, params = build(spec)
+        data = cal.load_sensor_data(a.data, spec.scene, a.units)
+        cal.check_bounds(params, fit, spec.config.h_over_dx_max)
+        if a.iterations < 0:
+            raise ValueError("--iterations must be >= 0")
+        n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
+        chunk = cal._chunk_for(n_steps)
+        T, _ = cal.scales(spec.scene)
+        opts = {}
+        if a.loss in ("smoothed", "shift"):
+            opts["width"] = a.width
+        if a.loss == "shift":
+            opts["max_shift"] = a.max_shift
+        if a.loss == "impact":
+            wins = {}
+            for w in a.window:
+                try:
+                    name, rng = w.split("=", 1)
+                    t0, t1 = (float(v) for v in rng.split(":"))
+                except ValueError:
+                    raise ValueError(f"--window {w!r}: expected SENSOR=T0:T1") from None
+                wins.setdefault(name, []).append((t0, t1))
+            if not wins:
+                raise ValueError("--loss impact needs --window SENSOR=T0:T1 (one per impact)")
+            opts["windows"] = wins
+        loss = cal.sensor_loss(solver, data, n_steps, a.loss, **opts)
+    except ValueError as e:
+        print(f"jisph calibrate: error: {e}", file=err)
+        return 2
+    out = a.out or os.path.join("runs", "calibrate-" + time.strftime("%Y%m%d-%H%M%S"))
+    os.makedirs(out, exist_ok=True)
+    opt = optax.lbfgs() if a.optimizer == "lbfgs" else optax.adam(a.lr)
+    say(f"jisph calibrate: {spec.source}: {n_steps} steps (dt {solver.dt:.4g} s, checkpoint chunks of {chunk}), "
+        f"fitting {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
+        f"({a.loss} loss)")
+    t0 = time.perf_counter()
+
+    def progress(k, val, prm, grad):
+        say(f"  iteration {k:3d}  loss {val:.5g}  " + "  ".join(f"{n} {v:.5g} (d/d {grad[n]:+.3g})" for n, v in prm.items())
+            + f"  [{time.perf_counter() - t0:.0f} s]")
+
+    try:
+        res = cal.calibrate(solver, params, loss, fit, n_steps, opt, a.iterations, chunk=chunk, progress=progress)
+    except KeyboardInterrupt:
+        print("\njisph calibrate: interrupted", file=err)
+        return 130
+    res.to_csv(os.path.join(out, "history.csv"))
+    best_loss, best = res.best()
+    fitted = dict(spec.data)
+    best = {k: float(f"{v:.7g}") for k, v in best.items()}  # float32 values without their noise digits
+    fitted["params"] = dict(fitted.get("params", {}), **{k: v for k, v in best.items() if "." not in k})
+    for k, v in best.items():  # effect parameters
+        if k.startswith("effects."):
+            _, eff, name = k.split(".")
+            fitted.setdefault("effects", {}).setdefault(eff, {})
+            if isinstance(fitted["effects"][eff], dict):
+                fitted["effects"][eff][name] = v
+    with open(os.path.join(out, "fitted.toml"), "w") as f:
+        f.write(f"# fitted by jisph calibrate from {spec.source}: loss {res.loss[0]:.5g} -> {best_loss:.5g}\n")
+        f.write(dump_toml(fitted))
+    summary = dict(source=spec.source, data=a.data, fit={k: list(v) for k, v in fit.items()}, loss_kind=a.loss,
+                   optimizer=a.optimizer, iterations=len(res.loss), status=res.status, loss_before=res.loss[0],
+                   loss_best=best_loss, params_before=res.params[0], params_best=best, n_steps=n_steps,
+                   wall_time_s=float(sum(res.wall_time)))
+    with open(os.path.join(out, "calibration.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    try:
+        from .plotting import plot_calibration
+
+        before = params
+        after = params
+        for k, v in best.items():
+            after = cal.set_param(after, k, np.asarray(v, dtype=np.asarray(cal.get_param(params, k)).dtype))
+        traces = {"before": cal.sensor_series(solver, before, n_steps), "after": cal.sensor_series(solver, after, n_steps)}
+        plot_calibration(os.path.join(out, "before_after.png"), spec.scene, data, traces, res)
+    except Exception as e:  # the fit is written; a plot failure must not lose it
+        say(f"jisph calibrate: before/after plot not written: {e}")
+    say(f"jisph calibrate: {res.status}; loss {res.loss[0]:.5g} -> {best_loss:.5g}; "
+        + ", ".join(f"{k} {res.params[0][k]:.5g} -> {v:.5g}" for k, v in best.items()) + f"; wrote {out}")
+    print(out)
+    return 0 if res.status == "done" else 1
 
 
 def _fmt(v):
@@ -150,6 +288,8 @@ def main(argv=None) -> int:
         return cmd_scenes()
     if a.command == "run":
         return cmd_run(a)
+    if a.command == "calibrate":
+        return cmd_calibrate(a)
     return cmd_plot(a)
 
 

@@ -32,6 +32,11 @@ class Config:
         rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
         2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
         top particle centres lie dx/2 below the physical surface) or ``"zero"``.
+    surface_div_r_alone: a fluid particle with div r below this is on the free surface whatever its
+        density (default 1.0 in 2-D, 1.5 in 3-D: half of the interior value dim). Spray particles that
+        collide into a tight clump read rho above the lattice value but div r 0.3-0.7; as interior rows
+        they formed a weakly coupled, nearly singular island of the PPE (260 kPa in a 4-particle clump
+        of the 10 mm dam break, which kicked its neighbours to 13 m/s).
     negative_pressure: ``"clamp"`` (default): the pressure gradient of the corrector uses max(p, 0) for the
         fluid values, and each wall value keeps its offset from its row's pressure (the hydrostatic and
         Neumann data; it may stay negative); the PPE solution itself is kept, as the next warm start.
@@ -62,6 +67,7 @@ class Config:
     cg_maxiter: int = 500
     surface_density_ratio: float = 0.95
     surface_div_r: float | None = None
+    surface_div_r_alone: float | None = None
     surface_pressure: str = "half_layer"
     negative_pressure: str = "clamp"
     max_gradient_gain: float | None = None
@@ -111,6 +117,9 @@ class Config:
 
     def div_r_threshold(self, dim: int) -> float:
         return self.surface_div_r if self.surface_div_r is not None else {2: 1.7, 3: 2.4}[dim]
+
+    def div_r_alone_threshold(self, dim: int) -> float:
+        return self.surface_div_r_alone if self.surface_div_r_alone is not None else 0.5 * dim
 
     def wall_layers(self) -> int:
         """Wall layers needed so a fluid particle at the wall has a full kernel support."""

@@ -179,3 +179,34 @@ def plot_run(run_dir: str, data_dir: str | None = None, out_dir: str | None = No
         else:
             notes.append(f"nothing to plot: {name} not written (the run has no {name[:-5]})")
     return written, notes
+
+
+def plot_calibration(path: str, scene, data: dict, series: dict, history) -> str:
+    """before_after.png of ``jisph calibrate``: each fitted sensor's measured trace with the simulated
+    ones before and after (non-dimensional by the scene's scales), and the loss per iteration."""
+    from .calibrate import scales
+
+    plt = _plt()
+    T, P = scales(scene)
+    names = [s.name for s in scene.sensors]
+    fig, axes = plt.subplots(len(data) + 1, 1, figsize=(8, 2.6 * (len(data) + 1)), squeeze=False)
+    axes = axes[:, 0]
+    for ax, (name, (t, p)) in zip(axes, data.items()):
+        j = names.index(name)
+        ax.plot(np.asarray(t) / T, np.asarray(p) / P, color="0.6", lw=0.8, label="measured")
+        for label, style in (("before", "--"), ("after", "-")):
+            ts, s = series[label]
+            ax.plot(ts / T, traces.smooth(ts / T, s[:, j] / P, SMOOTH), style, lw=1.2, label=f"{label} (smoothed {SMOOTH})")
+        ts = series["after"][0] / T
+        ax.set_xlim(ts[0], ts[-1])
+        ax.set_ylabel(f"{name}  p / P")
+        ax.legend(fontsize=7, loc="upper left")
+    axes[-2].set_xlabel("t / T")
+    ax = axes[-1]
+    ax.semilogy(np.arange(len(history.loss)), history.loss, "o-", ms=3)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("loss")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -101,7 +101,7 @@ def hydrostatic_tank(
         velocity_scale=math.sqrt(2 * G * depth),
         sensors=(Sensor("bottom", tuple(mid), tuple(nrm)),),
         info=dict(depth=depth, depth_volume=depth_volume, surface_y=y_top, floor_y=o, width=width, offset=offset,
-                  slope_deg=slope_deg),
+                  slope_deg=slope_deg, time_scale=math.sqrt(depth / G), pressure_scale=rho0 * G * depth),
     )
 
 
@@ -164,7 +164,7 @@ def lobovsky_dam_break(
         velocity_scale=2.5 * math.sqrt(G * water_height),
         sensors=sensors,
         info=dict(water_height=water_height, gate_speed=gate_speed, tank_length=L, reservoir=res,
-                  time_scale=math.sqrt(water_height / G)),
+                  time_scale=math.sqrt(water_height / G), pressure_scale=rho0 * G * water_height),
     )
 
 

@@ -106,14 +106,14 @@ class StepContext:
 
     def _wall_velocity(self):
         compl = self.marker_completeness
-        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / jnp.maximum(compl, 1e-30)[:, None]
+        dry = compl < self.config.dry_threshold
+        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / jnp.where(dry, 1.0, compl)[:, None]
         U = self.wall_u
         if self.config.wall_velocity == "no_slip":
             uw = 2.0 * U - um
         else:
             rel = um - U
             uw = um - 2.0 * jnp.sum(rel * self.wall_n, -1, keepdims=True) * self.wall_n
-        dry = compl < self.config.dry_threshold
         return jnp.where(dry[:, None], U, uw)
 
     def neighbour_velocity(self):
@@ -183,12 +183,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     nw = jnp.asarray(walls.normal, dtype)
     surface_offset = dw[:, None] * nw  # wall particle -> its surface point
     surface_points = xw0 + surface_offset  # at rest (moving bodies add their offset)
+    reach_out = jnp.maximum(dw - 0.5 * dx, 0.0)[:, None] * jnp.abs(nw)  # wall guard: cell to surface
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
     any_moving = any(m is not None for m in moving)
     g_j = jnp.asarray(gvec, dtype)
     div_r_thr = config.div_r_threshold(dim)
+    div_r_alone = config.div_r_alone_threshold(dim)
     beta = config.surface_density_ratio
     mvmrg = config.boundary == "mvmrg"
     corrected = config.marker_interpolation == "corrected"
@@ -269,7 +271,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # a row with (almost) no fluid neighbours is a splash: Dirichlet, never an interior row (with
         # only wall neighbours its PPE row would be singular under mvmrg)
         n_fluid_nb = jnp.sum(pf.mask & is_fluid_j, axis=1)
-        surface = ((ratio_wet < beta) & (div_r < div_r_thr)) | (n_fluid_nb < 3)
+        # and a clump of spray (div r far below the interior value dim, rho high from the clumping)
+        # is at atmospheric pressure too (Config.surface_div_r_alone)
+        surface = ((ratio_wet < beta) & (div_r < div_r_thr)) | (div_r < div_r_alone) | (n_fluid_nb < 3)
         # the free-surface normal from the concentration gradient over fluid AND wall particles: in a
         # wall corner the walls fill the support sideways and the normal stays vertical
         grad_c = ops.concentration_gradient(pf, v_all)
@@ -325,7 +329,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         diag_f = jnp.sum(a_f, axis=1)
         diag = diag_f + (jnp.sum(a_w, axis=1) if not mvmrg else 0.0)
         diag = diag + 1e-6 * jnp.sum(a_all, axis=1)  # a tiny shift: no row is exactly singular
-        diag = jnp.where(interior, diag, jnp.maximum(diag, 1e-30))
+        # a Dirichlet row is diag p = diag p_surf; a row without neighbours gets the scale 1/dx^2
+        # (a floor of 1e-30 overflowed the adjoint solve's derivative in float32)
+        diag = jnp.where(interior, diag, jnp.maximum(diag, 1.0 / dx**2))
         rhs_fixed = -source + jnp.sum(a_f * jnp.where(surface_j, p_surf_j, 0.0), axis=1)
 
         def matvec(pv):
@@ -333,15 +339,18 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             off = jnp.sum(a_f * jnp.where(interior_j, pj, 0.0), axis=1)
             return jnp.where(interior, diag * pv - off, diag * pv)
 
+        dry_m = compl_m < config.dry_threshold
+        # a dry marker's completeness may be 0: divide by 1 there (its value is replaced by 0), so that
+        # no 0/0 enters the derivative (in float32 a floor of 1e-30 squares to 0)
+        compl_safe = jnp.where(dry_m, 1.0, compl_m)
+
         def marker_values(p_fluid):
             if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
-                num = to_walls(w_m * (p_fluid[:, None] + hydro))
-                pw = num / jnp.maximum(compl_m, 1e-30)
+                pw = to_walls(w_m * (p_fluid[:, None] + hydro)) / compl_safe
             else:
-                pw = to_walls(w_m * p_fluid[:, None]) / jnp.maximum(compl_m, 1e-30)
+                pw = to_walls(w_m * p_fluid[:, None]) / compl_safe
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
-            dry = compl_m < config.dry_threshold
-            return jnp.where(dry, 0.0, pw), dry
+            return jnp.where(dry_m, 0.0, pw), dry_m
 
         if grids is not None:  # rebuilt from this step's matrix (not differentiated)
             precond = multigrid.multigrid_preconditioner(grids, x, idx_fluid_only, a_f, diag, interior)
@@ -395,14 +404,17 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # 6b. wall guard (docs/method.md): a fluid particle that ends the step inside the lattice cell of a wall
         # particle and behind that particle's surface plane is inside the solid; it is put back on
         # the plane and its approach velocity removed (counted in Diagnostics.wall_corrections).
-        # The cell test (|x - X_w| <= dx/2 per axis) keeps convex solid corners right, where the
+        # The cell test (|x - X_w| <= dx/2 per axis, reaching out to the surface) keeps convex solid corners right, where the
         # nearest wall particle's plane alone would also claim fluid beside the corner.
         t_new = ((state.step + 1) * dt).astype(dtype)  # no float32 drift from summing dt
         xw1, uw1, _ = wall_state(t_new)  # walls at the step's end
         sp_pair = ops.gather(xw1 + surface_offset if any_moving else surface_points, idx_wall_local)
         xw_pair = ops.gather(xw1, idx_wall_local)
         off_new = x_new[:, None, :] - xw_pair
-        in_cell = is_wall_j & jnp.all(jnp.abs(off_new) <= 0.5 * dx * (1 + 1e-4), axis=-1)
+        # the cell reaches out along the normal to the surface when the surface lies beyond the cell
+        # face (an off-grid wall: the surface of a first-layer particle can be up to dx from it)
+        half = 0.5 * dx * (1 + 1e-4) + ops.gather(reach_out, idx_wall_local)
+        in_cell = is_wall_j & jnp.all(jnp.abs(off_new) <= half, axis=-1)
         behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
         behind = jnp.where(in_cell, behind, -jnp.inf)
         k_in = jnp.argmax(behind, axis=1)

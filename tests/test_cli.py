@@ -153,3 +153,35 @@ def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, ca
     assert [round(s["t"], 6) for s in run["snapshots"]] == [0.0, 0.01, 0.02]
     assert all(np.any(s["kind"] == 1) for s in run["snapshots"])
     assert os.path.isfile(os.path.join(out, "scene.toml"))
+
+
+def test_calibrate_fits_writes_history_and_a_loadable_fitted_scene_file(tmp_path, capsys):
+    """Two adam iterations on the tiny tank against a bottom-pressure trace rho g (depth): the command
+    runs, writes its files, and fitted.toml is a scene file carrying the best parameters."""
+    spec = load_scene_file("hydrostatic", TINY)
+    rho_g_d = spec.scene.rho0 * 9.81 * DEPTH
+    data = tmp_path / "bottom.csv"
+    np.savetxt(data, np.c_[np.linspace(0, END, 20), np.full(20, rho_g_d)], delimiter=",")
+    out = str(tmp_path / "cal")
+    rc = main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, "--fit", "h_over_dx=1.1:1.5",
+               "--iterations", "2", "--out", out, "--quiet"])
+    assert rc == 0
+    for f in ("history.csv", "calibration.json", "fitted.toml", "before_after.png"):
+        assert os.path.isfile(os.path.join(out, f)), f
+    rows = np.genfromtxt(os.path.join(out, "history.csv"), delimiter=",", names=True)
+    assert len(rows) == 3 and np.all(np.isfinite(rows["dloss_d_h_over_dx"]))
+    fitted = load_scene_file(os.path.join(out, "fitted.toml"))
+    k = int(np.argmin(rows["loss"]))
+    np.testing.assert_allclose(fitted.params["h_over_dx"], rows["h_over_dx"][k], rtol=1e-6)
+
+
+def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys):
+    data = tmp_path / "d.csv"
+    np.savetxt(data, np.c_[np.linspace(0, END, 5), np.zeros(5)], delimiter=",")
+    cases = [(["--fit", "dx=0:1"], "cannot fit 'dx'"), (["--fit", "h_over_dx=1.1:1.9"], "h_over_dx_max"),
+             (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window")]
+    for extra, msg in cases:
+        assert main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, *extra, "--quiet"]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["calibrate", "hydrostatic", f"wall={data}", "--set", *TINY, "--quiet"]) == 2
+    assert "sensors are ['bottom']" in capsys.readouterr().err

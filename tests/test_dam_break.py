@@ -78,3 +78,24 @@ def test_wall_guard_moves_a_particle_out_of_the_floor_but_not_one_beside_a_conve
             assert float(diag.penetration) > 0.2 * dx  # the depth before the guard is reported
     assert moved[True][0, 1] >= -1e-6 and moved[False][0, 1] < -0.1 * dx
     np.testing.assert_allclose(moved[True][1], moved[False][1], atol=1e-7)  # fluid beside the corner stays
+
+
+def test_wall_guard_reaches_a_surface_beyond_the_first_layer_cell():
+    """An off-grid wall: at dx = 30 mm the downstream wall's first layer sits 0.83 dx behind the surface
+    (x = 1.61 m), so the strip between the surface and that particle's cell face belongs to no cell. A
+    particle put there must still go back onto the surface (a 20 mm run once left one 1.8 mm inside)."""
+    import jax.numpy as jnp
+
+    dx = 0.03
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3)
+    params = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, jisph.Config(), params)
+    first = (solver.walls.normal[:, 0] < -0.99) & (solver.walls.body == 0)
+    assert np.min(solver.walls.depth[first]) > 0.6 * dx  # the case this test is about
+    st = solver.init(params)
+    x = st.x.at[0].set(jnp.asarray([1.61 + 0.15 * dx, 0.1]))
+    st = solver.reallocate(st.replace(x=x, u=st.u.at[0].set(jnp.asarray([1.0, 0.0]))), params, extra_capacity=8)
+    new, diag = solver.step(st, params)
+    assert int(diag.wall_corrections) >= 1
+    assert float(new.x[0, 0]) <= 1.61 + 1e-6
+    assert float(new.u[0, 0]) <= 1e-6  # the approach velocity is gone

@@ -64,3 +64,27 @@ def test_checkpointed_chunks_give_the_same_loss_and_gradient(x64):
     np.testing.assert_allclose(np.array(g1), np.array(g2), rtol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         jisph.rollout(lambda s, p: (s, None), None, None, 10, chunk=3)
+
+
+def test_float32_gradient_is_finite_and_agrees_with_float64():
+    """In float32 a floor of 1e-30 on the marker completeness squared to 0 in the derivative, and every
+    gradient was NaN from the first step (dry markers: 0 / 0); calibration runs in float32."""
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.04, water_height=0.3)
+    grads = {}
+    for dtype in ("float32", "float64"):
+        jax.config.update("jax_enable_x64", dtype == "float64")
+        try:
+            p0 = jisph.default_params(scene)
+            solver = jisph.make_solver(scene, jisph.Config(dtype=dtype, cg_tol=1e-6 if dtype == "float32" else 1e-12), p0)
+            st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+
+            def loss(h, m):
+                s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h, marker_scale=m), 3)
+                return jnp.mean(s.p ** 2) / (scene.rho0 * 9.81 * 0.3) ** 2
+
+            g = jax.jit(jax.grad(loss, argnums=(0, 1)))(jnp.asarray(1.3, dtype), jnp.asarray(1.0, dtype))
+            grads[dtype] = np.array([float(v) for v in g])
+        finally:
+            jax.config.update("jax_enable_x64", False)
+    assert np.all(np.isfinite(grads["float32"]))
+    np.testing.assert_allclose(grads["float32"], grads["float64"], rtol=2e-2)

@@ -1,0 +1,287 @@
+"""Gradient-based calibration of continuous parameters against measured data (optax).
+
+``calibrate(solver, params, loss, fit, ...)`` minimises ``loss(diagnostics)`` of a rollout of
+``n_steps`` steps over the parameters named in ``fit`` (paths into ``jisph.Params``:
+``"h_over_dx"``, ``"marker_scale"``, ``"relaxation_time"``, ``"effects.<effect>.<name>"``), each kept
+inside its bounds. The optimiser works on the normalised coordinates z = (theta - lo) / (hi - lo) in
+[0, 1] (so one learning rate suits parameters of any unit) and z is clipped into [0, 1] after each
+update. Every iteration is one forward run and its reverse-mode gradient (``jisph.rollout``, the
+pressure solves differentiated implicitly, memory bounded by ``chunk``).
+
+Returns a ``Calibration``: per iteration the loss, the parameters and d(loss)/d(parameter) in the
+parameters' own units. An iteration whose loss or gradient is not finite, or whose neighbour list
+overflowed after ``max_reallocations`` larger lists, stops the loop; what was computed is kept and
+``Calibration.status`` says why.
+"""
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .run import rollout
+from .state import Params
+
+TOP_LEVEL = ("h_over_dx", "marker_scale", "relaxation_time")
+
+
+def _split(path):
+    parts = path.split(".")
+    if len(parts) == 1 and parts[0] in TOP_LEVEL:
+        return parts
+    if len(parts) == 3 and parts[0] == "effects":
+        return parts
+    raise ValueError(f"cannot fit {path!r}: a parameter is one of {list(TOP_LEVEL)} or 'effects.<effect>.<name>'")
+
+
+def get_param(params: Params, path: str):
+    parts = _split(path)
+    if len(parts) == 1:
+        return getattr(params, parts[0])
+    _, eff, name = parts
+    if eff not in params.effects or name not in params.effects[eff]:
+        have = [f"effects.{e}.{k}" for e, d in params.effects.items() for k in d]
+        raise ValueError(f"cannot fit {path!r}: the scene has no such effect parameter (it has {have})")
+    return params.effects[eff][name]
+
+
+def set_param(params: Params, path: str, value) -> Params:
+    """A copy of ``params`` with the leaf at ``path`` replaced (functional: usable under jit)."""
+    parts = _split(path)
+    if len(parts) == 1:
+        return params.replace(**{parts[0]: value})
+    get_param(params, path)  # checks it exists
+    _, eff, name = parts
+    effects = {e: dict(d) for e, d in params.effects.items()}
+    effects[eff][name] = value
+    return params.replace(effects=effects)
+
+
+@dataclass
+class Calibration:
+    names: list
+    loss: list = field(default_factory=list)  # per iteration, at the parameters of that iteration
+    params: list = field(default_factory=list)  # per iteration: {name: value}
+    grads: list = field(default_factory=list)  # per iteration: {name: d loss / d value}
+    wall_time: list = field(default_factory=list)  # seconds per iteration (the first includes compilation)
+    status: str = "running"
+    final: dict | None = None  # parameters after the last update (not evaluated)
+
+    def best(self) -> tuple[float, dict]:
+        k = int(np.nanargmin(self.loss))
+        return self.loss[k], self.params[k]
+
+    def to_csv(self, path):
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["iteration", "loss"] + self.names + [f"dloss_d_{n}" for n in self.names] + ["wall_time_s"])
+            for k, (l, p, g, s) in enumerate(zip(self.loss, self.params, self.grads, self.wall_time)):
+                w.writerow([k, repr(l)] + [repr(p[n]) for n in self.names] + [repr(g[n]) for n in self.names] + [f"{s:.3f}"])
+
+
+def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) -> dict:
+    """{path: (lo, hi)} checked against ``params``: known paths, lo < hi, start value inside, and h/dx
+    not above ``h_over_dx_max`` (``Config.h_over_dx_max``: beyond it the step would clip h)."""
+    if not fit:
+        raise ValueError("calibrate: nothing to fit (fit is empty)")
+    out = {}
+    for path, b in fit.items():
+        v = float(get_param(params, path))
+        try:
+            lo, hi = (float(x) for x in b)
+        except (TypeError, ValueError):
+            raise ValueError(f"calibrate: bounds of {path!r} must be a pair (lo, hi), got {b!r}") from None
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"calibrate: bounds of {path!r} must be finite with lo < hi, got ({lo}, {hi})")
+        if not (lo <= v <= hi):
+            raise ValueError(f"calibrate: start value {path} = {v} is outside its bounds [{lo}, {hi}]")
+        if path == "h_over_dx" and h_over_dx_max is not None and hi > h_over_dx_max + 1e-12:
+            raise ValueError(f"calibrate: the upper bound of h_over_dx ({hi}) exceeds Config.h_over_dx_max = {h_over_dx_max} "
+                             "(the neighbour cutoff and wall layers are sized for it): raise h_over_dx_max")
+        out[path] = (lo, hi)
+    return out
+
+
+def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state):
+    """``f(z) -> (loss, diagnostics)`` with z the normalised parameters (jit this)."""
+    lo = jnp.asarray([bounds[n][0] for n in names])
+    span = jnp.asarray([bounds[n][1] - bounds[n][0] for n in names])
+
+    def f(z):
+        theta = lo + span * jnp.clip(z, 0.0, 1.0)  # a line search may try points outside
+        prm = params
+        for k, n in enumerate(names):
+            prm = set_param(prm, n, theta[k].astype(jnp.asarray(get_param(params, n)).dtype))
+        _, diag = rollout(solver.step, state, prm, n_steps, chunk)
+        return loss(diag), diag.overflow
+
+    return f, lo, span
+
+
+def _make_update(optimizer, f):
+    """The optimiser's update, jitted; optimisers that take extra arguments (optax.lbfgs and its line
+    search) get the loss, its gradient and the loss function itself."""
+    import optax
+
+    if isinstance(optimizer, optax.GradientTransformationExtraArgs):
+        value_fn = lambda z: f(z)[0]
+        return jax.jit(lambda g, s, z, v: optimizer.update(g, s, z, value=v, grad=g, value_fn=value_fn))
+    return jax.jit(lambda g, s, z, v: optimizer.update(g, s, z))
+
+
+def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, optimizer=None, iterations: int = 20,
+              chunk: int | None = None, state=None, extra_capacity: int = 16, max_reallocations: int = 4,
+              progress: Callable | None = None) -> Calibration:
+    """Fit the parameters ``fit`` = {path: (lo, hi)} (start values from ``params``) by ``iterations``
+    optax updates of ``loss(diagnostics)`` over a rollout of ``n_steps`` from ``state`` (default
+    ``solver.init``). ``optimizer``: an optax GradientTransformation (default adam(0.05) on the
+    normalised coordinates); ``optax.lbfgs()`` (with its line search: more loss evaluations per
+    iteration, far fewer iterations on an ill-conditioned valley) works too. ``progress(k, loss, params, grads)`` is called after each iteration."""
+    import optax
+
+    bounds = check_bounds(params, fit, getattr(getattr(solver, "config", None), "h_over_dx_max", None))
+    names = list(bounds)
+    if n_steps < 1 or iterations < 0:
+        raise ValueError(f"calibrate: n_steps must be >= 1 and iterations >= 0 (got {n_steps}, {iterations})")
+    if chunk is not None and n_steps % chunk:
+        raise ValueError(f"calibrate: chunk {chunk} does not divide n_steps {n_steps}")
+    optimizer = optimizer if optimizer is not None else optax.adam(0.05)
+    state = state if state is not None else solver.init(params)
+    state = solver.reallocate(state, params, extra_capacity=extra_capacity)
+    f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, state)
+    vg = jax.jit(jax.value_and_grad(f, has_aux=True))
+    update = _make_update(optimizer, f)
+    theta0 = np.array([float(get_param(params, n)) for n in names])
+    z = jnp.asarray((theta0 - np.asarray(lo)) / np.asarray(span), dtype=jnp.result_type(float))
+    opt_state = optimizer.init(z)
+    out = Calibration(names=names)
+    reallocs = 0
+    k = 0
+    while k < iterations + 1:  # the last evaluation reports the final parameters' loss
+        t0 = time.perf_counter()
+        (val, overflow), g = vg(z)
+        if bool(jnp.any(overflow)):
+            if reallocs >= max_reallocations:
+                out.status = f"stopped: neighbour list still overflows after {reallocs} larger lists"
+                break
+            reallocs += 1
+            extra_capacity *= 2
+            state = solver.reallocate(state, params, extra_capacity=extra_capacity)
+            f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, state)
+            vg = jax.jit(jax.value_and_grad(f, has_aux=True))
+            update = _make_update(optimizer, f)
+            continue
+        theta = np.asarray(lo + span * z)
+        grad = np.asarray(g) / np.asarray(span)  # d loss / d theta
+        out.loss.append(float(val))
+        out.params.append({n: float(theta[i]) for i, n in enumerate(names)})
+        out.grads.append({n: float(grad[i]) for i, n in enumerate(names)})
+        out.wall_time.append(time.perf_counter() - t0)
+        if progress is not None:
+            progress(k, float(val), out.params[-1], out.grads[-1])
+        if not (np.isfinite(float(val)) and np.all(np.isfinite(grad))):
+            out.status = f"stopped at iteration {k}: loss {float(val)} or gradient {grad.tolist()} not finite"
+            break
+        if k == iterations:
+            out.status = "done"
+            break
+        updates, opt_state = update(g, opt_state, z, val)
+        z = jnp.clip(z + updates, 0.0, 1.0)
+        k += 1
+    out.final = {n: float(v) for n, v in zip(names, np.asarray(lo + span * z))}
+    return out
+
+
+# ------------------------------------------------------------------------------------ data and scene files
+
+def scales(scene) -> tuple[float, float]:
+    """(time scale T in s, pressure scale P in Pa) of a scene for non-dimensional losses:
+    ``scene.info["time_scale"]`` and ``scene.info["pressure_scale"]`` where the scene sets them
+    (Lobovský: sqrt(H/g), rho g H), else 1 s and rho0 U^2 (U the velocity scale)."""
+    T = float(scene.info.get("time_scale", 1.0))
+    P = float(scene.info.get("pressure_scale", scene.rho0 * scene.velocity_scale**2))
+    return T, P
+
+
+def load_sensor_data(items, scene, units: str = "si") -> dict:
+    """Measured traces {sensor name: (t in s, p in Pa)} from command-line style items:
+    ``NAME=FILE`` (two columns t, p; ``#`` comments; comma or whitespace separated) or a directory
+    holding ``lobovsky2014_H300/`` (sensors 2 and 4 of run 5 as ``sensor2``, ``sensor4``, always
+    non-dimensional). ``units``: ``"si"`` (s, Pa) or ``"scaled"`` (t* = t / T, p* = p / P with the
+    scene's scales, ``scales``)."""
+    import os
+
+    from .reference import load_lobovsky
+
+    if units not in ("si", "scaled"):
+        raise ValueError(f"units must be 'si' or 'scaled', got {units!r}")
+    T, P = scales(scene)
+    names = [s.name for s in scene.sensors]
+    out = {}
+    for item in items:
+        if "=" not in item and os.path.isdir(item):
+            d = load_lobovsky(item)
+            for k in (2, 4):
+                out[f"sensor{k}"] = (d[f"sensor{k}"]["t"] * T, d[f"sensor{k}"]["p"] * P)
+            continue
+        if "=" not in item:
+            raise ValueError(f"data item {item!r}: expected SENSOR=FILE or a directory holding lobovsky2014_H300/")
+        name, path = item.split("=", 1)
+        if not os.path.isfile(path):
+            raise ValueError(f"data item {item!r}: no such file {path!r}")
+        try:
+            a = np.loadtxt(path, comments="#", delimiter="," if path.endswith(".csv") else None, ndmin=2)
+        except ValueError as e:
+            raise ValueError(f"data file {path!r} is not two numeric columns (t, p): {e}") from None
+        if a.shape[1] < 2 or len(a) < 2:
+            raise ValueError(f"data file {path!r} needs two columns (t, p) and at least two rows")
+        t, p = a[:, 0], a[:, 1]
+        if units == "scaled":
+            t, p = t * T, p * P
+        out[name] = (t, p)
+    for name in out:
+        if name not in names:
+            raise ValueError(f"data for sensor {name!r}, but the scene's sensors are {names}")
+    if not out:
+        raise ValueError("no sensor data given")
+    return out
+
+
+def sensor_loss(solver, data: dict, n_steps: int, kind: str = "smoothed", **options):
+    """``loss(diagnostics)`` comparing the solver's per-step sensor series with ``data``
+    ({sensor name: (t, p)}, SI) by ``jisph.losses.make_trace_loss`` in the scene's scales."""
+    from .losses import make_trace_loss
+
+    names = [s.name for s in solver.scene.sensors]
+    T, P = scales(solver.scene)
+    t = (np.arange(n_steps) + 1) * solver.dt
+    refs = {names.index(n): v for n, v in data.items()}
+    if kind == "impact" and "windows" in options:  # windows by sensor name
+        options = dict(options, windows={names.index(n): w for n, w in options["windows"].items()})
+    f = make_trace_loss(kind, t, refs, len(names), time_scale=T, pressure_scale=P, **options)
+    return lambda diag: f(diag.sensors)
+
+
+def sensor_series(solver, params, n_steps: int, state=None, extra_capacity: int = 16):
+    """Forward run: (t, sensors (n_steps, n_sensors) in Pa), with the neighbour list re-allocated on
+    overflow (``jisph.simulate``)."""
+    from .run import simulate
+
+    state = state if state is not None else solver.init(params)
+    _, hist = simulate(solver, state, params, n_steps, chunk=_chunk_for(n_steps), snapshot_every=0, speed_limit=None)
+    s = hist.array("sensors")[:n_steps]
+    return (np.arange(len(s)) + 1) * solver.dt, s
+
+
+def _chunk_for(n_steps):
+    """A divisor of n_steps near sqrt(n_steps) (checkpointed chunks: memory ~ n/c + c states)."""
+    best = 1
+    for c in range(1, n_steps + 1):
+        if n_steps % c == 0 and abs(c - n_steps**0.5) < abs(best - n_steps**0.5):
+            best = c
+    return best

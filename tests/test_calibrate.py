@@ -1,0 +1,108 @@
+"""The calibration loop (jisph.calibrate) on a stand-in solver whose step is cheap and known, so the
+loop's own behaviour is tested: convergence to the known optimum, bounds, history, errors, stops.
+The twin experiment with the real solver is experiments/calibrate_twin.py."""
+import dataclasses
+import functools
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import jisph
+from jisph.calibrate import calibrate, check_bounds, get_param, set_param
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["sensors", "overflow"], meta_fields=[])
+@dataclasses.dataclass
+class Diag:
+    sensors: object
+    overflow: object = None
+
+
+def toy_solver(fail_at=None):
+    """x' = x + dt (a - b x): a = h_over_dx, b = marker_scale; its 'sensor' is x."""
+
+    def step(s, prm):
+        x = s["x"] + 0.1 * (prm.h_over_dx - prm.marker_scale * s["x"])
+        if fail_at is not None:
+            x = jnp.where(prm.h_over_dx > fail_at, jnp.nan, x)
+        return {"x": x}, Diag(sensors=x[None], overflow=jnp.zeros((), bool))
+
+    return types.SimpleNamespace(step=step, init=lambda prm: {"x": jnp.asarray(0.0)},
+                                 reallocate=lambda s, prm, extra_capacity=0: s)
+
+
+def params(a, b):
+    return jisph.Params(h_over_dx=jnp.asarray(a), marker_scale=jnp.asarray(b), relaxation_time=jnp.asarray(0.01),
+                        effects={"laminar_viscosity": {"nu": jnp.asarray(1e-6)}})
+
+
+def target_loss(solver, truth, n):
+    st = solver.init(truth)
+    ref = []
+    for _ in range(n):
+        st, d = solver.step(st, truth)
+        ref.append(float(d.sensors[0]))
+    ref = jnp.asarray(ref)
+    return lambda diag: jnp.mean((diag.sensors[:, 0] - ref) ** 2)
+
+
+def test_recovers_the_parameters_that_made_the_data():
+    solver = toy_solver()
+    loss = target_loss(solver, params(1.3, 0.8), 40)
+    res = calibrate(solver, params(1.6, 1.2), loss, {"h_over_dx": (1.0, 2.0), "marker_scale": (0.5, 1.5)}, n_steps=40,
+                    optimizer=optax.adam(0.05), iterations=300)
+    assert res.status == "done" and len(res.loss) == 301
+    np.testing.assert_allclose([res.params[-1]["h_over_dx"], res.params[-1]["marker_scale"]], [1.3, 0.8], rtol=0.01)
+    assert res.loss[-1] < 1e-3 * res.loss[0]
+    # the recorded gradient is d loss / d theta in the parameters' units (finite differences)
+    f = lambda a: float(loss(_sensors(solver, params(a, 1.2), 40)))
+    fd = (f(1.6 + 1e-3) - f(1.6 - 1e-3)) / 2e-3
+    np.testing.assert_allclose(res.grads[0]["h_over_dx"], fd, rtol=1e-2)
+
+
+def _sensors(solver, prm, n):
+    st = solver.init(prm)
+    out = []
+    for _ in range(n):
+        st, d = solver.step(st, prm)
+        out.append(d.sensors)
+    return Diag(sensors=jnp.stack(out), overflow=None)
+
+
+def test_bounds_hold_and_history_is_written(tmp_path):
+    solver = toy_solver()
+    loss = target_loss(solver, params(1.9, 1.0), 20)  # optimum outside the bounds below
+    res = calibrate(solver, params(1.2, 1.0), loss, {"h_over_dx": (1.0, 1.5)}, 20, optax.adam(0.2), 30)
+    assert max(p["h_over_dx"] for p in res.params) <= 1.5 + 1e-6
+    np.testing.assert_allclose(res.final["h_over_dx"], 1.5, rtol=1e-6)  # pinned at the bound
+    res.to_csv(tmp_path / "h.csv")
+    rows = np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True)
+    assert len(rows) == 31 and "dloss_d_h_over_dx" in rows.dtype.names
+    np.testing.assert_allclose(rows["loss"], res.loss)
+
+
+def test_a_non_finite_loss_stops_and_keeps_the_history():
+    solver = toy_solver(fail_at=1.45)
+    loss = target_loss(toy_solver(), params(1.9, 1.0), 20)
+    res = calibrate(solver, params(1.2, 1.0), loss, {"h_over_dx": (1.0, 2.0)}, 20, optax.sgd(0.5), 50)
+    assert res.status.startswith("stopped at iteration") and "not finite" in res.status
+    assert np.isfinite(res.loss[0]) and not np.isfinite(res.loss[-1])
+
+
+def test_parameter_paths_and_bad_bounds_are_named():
+    p = params(1.3, 1.0)
+    assert float(get_param(set_param(p, "effects.laminar_viscosity.nu", 2e-6), "effects.laminar_viscosity.nu")) == 2e-6
+    with pytest.raises(ValueError, match="cannot fit 'dx'"):
+        check_bounds(p, {"dx": (0.0, 1.0)})
+    with pytest.raises(ValueError, match="no such effect parameter"):
+        check_bounds(p, {"effects.sps.cs": (0.0, 1.0)})
+    with pytest.raises(ValueError, match="outside its bounds"):
+        check_bounds(p, {"h_over_dx": (1.4, 1.6)})
+    with pytest.raises(ValueError, match="lo < hi"):
+        check_bounds(p, {"h_over_dx": (1.6, 1.0)})
+    with pytest.raises(ValueError, match="nothing to fit"):
+        check_bounds(p, {})
