@@ -273,12 +273,12 @@ def sensor_series(solver, params, n_steps: int, state=None, extra_capacity: int 
     from .run import simulate
 
     state = state if state is not None else solver.init(params)
-    _, hist = simulate(solver, state, params, n_steps, chunk=_chunk_for(n_steps), snapshot_every=0, speed_limit=None)
+    _, hist = simulate(solver, state, params, n_steps, chunk=min(100, n_steps), snapshot_every=0, speed_limit=None)
     s = hist.array("sensors")[:n_steps]
     return (np.arange(len(s)) + 1) * solver.dt, s
 
 
-def _chunk_for(n_steps):
+def checkpoint_chunk(n_steps):
     """A divisor of n_steps near sqrt(n_steps) (checkpointed chunks: memory ~ n/c + c states)."""
     best = 1
     for c in range(1, n_steps + 1):

@@ -105,7 +105,7 @@ def cmd_calibrate(a):
         if a.iterations < 0:
             raise ValueError("--iterations must be >= 0")
         n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
-        chunk = cal._chunk_for(n_steps)
+        chunk = cal.checkpoint_chunk(n_steps)
         T, _ = cal.scales(spec.scene)
         opts = {}
         if a.loss in ("smoothed", "shift"):

@@ -33,10 +33,11 @@ class Config:
         2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
         top particle centres lie dx/2 below the physical surface) or ``"zero"``.
     surface_div_r_alone: a fluid particle with div r below this is on the free surface whatever its
-        density (default 1.0 in 2-D, 1.5 in 3-D: half of the interior value dim). Spray particles that
-        collide into a tight clump read rho above the lattice value but div r 0.3-0.7; as interior rows
-        they formed a weakly coupled, nearly singular island of the PPE (260 kPa in a 4-particle clump
-        of the 10 mm dam break, which kicked its neighbours to 13 m/s).
+        density (default 0.75 dim: 1.5 in 2-D, 2.25 in 3-D; the interior value is dim). Spray particles
+        that collide into clumps read rho above the lattice value (1.0-1.24) but div r 0.3-1.3; as
+        interior rows they formed weakly coupled, nearly singular islands of the PPE (260 kPa in a
+        4-particle clump of the 10 mm dam break, which kicked its neighbours to 13 m/s; +-20 kPa
+        flickering from step to step in the spray cloud of the 5 mm run). Still tanks are unchanged.
     negative_pressure: ``"clamp"`` (default): the pressure gradient of the corrector uses max(p, 0) for the
         fluid values, and each wall value keeps its offset from its row's pressure (the hydrostatic and
         Neumann data; it may stay negative); the PPE solution itself is kept, as the next warm start.
@@ -119,7 +120,7 @@ class Config:
         return self.surface_div_r if self.surface_div_r is not None else {2: 1.7, 3: 2.4}[dim]
 
     def div_r_alone_threshold(self, dim: int) -> float:
-        return self.surface_div_r_alone if self.surface_div_r_alone is not None else 0.5 * dim
+        return self.surface_div_r_alone if self.surface_div_r_alone is not None else 0.75 * dim
 
     def wall_layers(self) -> int:
         """Wall layers needed so a fluid particle at the wall has a full kernel support."""

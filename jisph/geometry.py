@@ -33,6 +33,10 @@ class Shape:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
         raise NotImplementedError
 
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Points inside the solid (phi < 0); shapes with a cheaper test override it."""
+        return self.distance(points)[0] < 0
+
 
 @dataclass(frozen=True)
 class Tank(Shape):
@@ -281,7 +285,7 @@ def wall_particles(shapes: Sequence[Shape], dx: float, layers: int, lo, hi, grid
 def _in_solid(shapes, pts):
     inside = np.zeros(len(pts), bool)
     for s in shapes:
-        inside |= s.distance(pts)[0] < 0
+        inside |= s.inside(pts)
     return inside
 
 

@@ -93,7 +93,8 @@ SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this mu
 
 def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 100, snapshot_every: int = 1,
              progress: Callable | None = None, speed_limit: float | None = SPEED_LIMIT) -> tuple[State, History]:
-    """Advance ``n_steps`` steps (rounded up to whole chunks). Returns the final state and History.
+    """Advance ``n_steps`` steps in chunks of ``chunk`` (a last, shorter chunk makes up the rest: one
+    more compilation). Returns the final state and History.
 
     ``speed_limit``: a particle faster than ``speed_limit * scene.velocity_scale`` (e.g. 3 x 2.5 sqrt(gH)
     in the dam break) means the run has gone unstable even if every value is still finite; the run
@@ -101,13 +102,14 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
     """
     if chunk < 1 or n_steps < 0:
         raise ValueError(f"simulate: chunk must be >= 1 and n_steps >= 0 (got chunk={chunk}, n_steps={n_steps})")
-    run_chunk = make_chunk(solver.step, chunk)
     hist = History()
     t0 = time.perf_counter()
     n_chunks = -(-n_steps // chunk)
+    sizes = [chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else [])
     k = 0
     tries = 0
     while k < n_chunks:
+        run_chunk = make_chunk(solver.step, sizes[k])
         new, diag = run_chunk(state, params)
         if bool(jnp.any(diag.overflow)):
             # redo the chunk from its start with a larger list; the capacity doubles each time it

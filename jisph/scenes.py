@@ -8,7 +8,7 @@ import numpy as np
 from . import effects as fx
 import jax.numpy as jnp
 
-from .geometry import Box, Polygon, Tank, fluid_clearance, lattice
+from .geometry import Box, Polygon, Sphere, Tank, fluid_clearance, lattice
 from .scene import Body, Scene, Sensor
 
 G = 9.81
@@ -168,4 +168,135 @@ def lobovsky_dam_break(
     )
 
 
-SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break}
+OBSTACLES = ("step", "wedge", "cylinder")
+
+
+def obstacle_dam_break(
+    dim: int = 2,
+    dx: float = 0.01,
+    obstacle: str = "wedge",
+    water_height: float = 0.2,
+    column_width: float = 0.25,
+    nu: float = 1e-6,
+    shifting: float = 0.05,
+    rho0: float = RHO_WATER,
+) -> Scene:
+    """A water column (``column_width`` x ``water_height``, instant release) in a tank 0.8 m x 0.5 m
+    that runs over a solid on the floor at x = 0.5 m: ``"step"`` (block 0.1 m x 0.06 m: convex top
+    corners, concave foot corners), ``"wedge"`` (triangle 0.16 m wide, 0.08 m tall: a sharp convex
+    apex, concave feet) or ``"cylinder"`` (disc of radius 0.05 m resting on the floor: concave cusps).
+    2-D; the walls need not conform to the grid. Sensor "obstacle" on the obstacle's upstream face."""
+    if dim != 2:
+        raise ValueError("obstacle_dam_break: 2-D only (dim = 2)")
+    if obstacle not in OBSTACLES:
+        raise ValueError(f"obstacle_dam_break: obstacle {obstacle!r} is not one of {list(OBSTACLES)}")
+    if dx <= 0 or water_height <= 0 or column_width <= 0:
+        raise ValueError("obstacle_dam_break: dx, water_height and column_width must be positive")
+    L, Ht = 0.8, 0.5
+    if water_height > Ht - 0.05 or column_width > 0.4:
+        raise ValueError(f"obstacle_dam_break: the water ({column_width} x {water_height} m) must fit left of the "
+                         f"obstacle (width <= 0.4 m) and below the tank top (height <= {Ht - 0.05} m)")
+    if water_height < 4 * dx or column_width < 4 * dx:
+        raise ValueError("obstacle_dam_break: the water must be at least 4 dx deep and wide")
+    tank = Tank((0.0, 0.0), (L, Ht), 4 * dx)
+    if obstacle == "step":
+        solid = Box((0.45, -4 * dx), (0.55, 0.06))
+        probe = ((0.45, 0.03), (-1.0, 0.0))
+    elif obstacle == "wedge":
+        solid = Polygon(((0.42, -4 * dx), (0.58, -4 * dx), (0.58, 0.0), (0.5, 0.08), (0.42, 0.0)))
+        probe = ((0.46, 0.04), (-1.0 / math.sqrt(2), 1.0 / math.sqrt(2)))
+    else:
+        solid = Sphere((0.5, 0.05), 0.05)
+        probe = ((0.5 - 0.05 / math.sqrt(2), 0.05 + 0.05 / math.sqrt(2)), (-1.0 / math.sqrt(2), 1.0 / math.sqrt(2)))
+    bodies = (Body(tank, "tank"), Body(solid, obstacle))
+    shapes = [b.shape for b in bodies]
+    x = _fill(shapes, np.zeros(2), np.array((column_width, water_height)), dx)
+    p = rho0 * G * (water_height - x[:, 1])
+    return Scene(
+        name="obstacle", dim=2, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
+        effects=tuple(water_effects(2, nu, shifting)), domain=(np.zeros(2), np.array((L, Ht + 0.2))),
+        velocity_scale=2.5 * math.sqrt(G * water_height), sensors=(Sensor("obstacle", probe[0], probe[1]),),
+        info=dict(obstacle=obstacle, water_height=water_height, time_scale=math.sqrt(water_height / G),
+                  pressure_scale=rho0 * G * water_height),
+    )
+
+
+def gate_slide(speed: float, travel: float, direction, dim: int = 3):
+    """Rigid motion along ``direction`` at constant ``speed`` (m/s) from t = 0 until ``travel`` (m)."""
+    e = np.asarray(direction, float)
+    e = e / np.linalg.norm(e)
+
+    def motion(t):
+        ej = jnp.asarray(e)
+        moved = speed * t
+        return ej * jnp.minimum(moved, travel), ej * jnp.where(moved < travel, speed, 0.0), jnp.zeros((dim,))
+
+    return motion
+
+
+def bunny_drop(
+    dx: float = 0.02,
+    mesh: str | None = None,
+    water_height: float = 0.2,
+    gate_speed: float = 1.0,
+    tank: tuple = (0.5, 0.7, 0.3),
+    gate_level: float = 0.33,
+    bunny_scale: float = 1.0,
+    nu: float = 1e-6,
+    shifting: float = 0.05,
+    rho0: float = RHO_WATER,
+) -> Scene:
+    """Seed paper §3.3: the Stanford bunny on the floor at the centre of a tank (``tank`` = length x
+    height x breadth, m); water ``water_height`` deep held above it on two horizontal gates at
+    ``gate_level`` that slide apart in -x and +x at ``gate_speed`` (m/s) from t = 0. ``mesh``: the bunny
+    file (default ../shared/data/stanford_bunny/bun_zipper_res3.ply), repaired and placed with its base
+    on the floor (jisph.mesh). Sensors on the bunny: "back" (its highest point) and "front"."""
+    import os
+
+    from .mesh import load_mesh
+    from .reference import default_data_dir
+
+    if dx <= 0 or water_height <= 0 or gate_speed <= 0:
+        raise ValueError("bunny_drop: dx, water_height and gate_speed must be positive")
+    L, Ht, B = (float(v) for v in tank)
+    if gate_level + water_height > Ht - 2 * dx:
+        raise ValueError(f"bunny_drop: the water (gate_level {gate_level} + water_height {water_height} m) must stay "
+                         f"below the tank top ({Ht} m)")
+    path = mesh or os.path.join(default_data_dir(), "stanford_bunny", "bun_zipper_res3.ply")
+    raw = load_mesh(path)
+    lo, hi = raw.bounds()
+    centre = np.array([0.5 * L, 0.0, 0.5 * B])
+    shift = centre - np.array([0.5 * (lo[0] + hi[0]) * bunny_scale, lo[1] * bunny_scale, 0.5 * (lo[2] + hi[2]) * bunny_scale])
+    bunny = load_mesh(path, scale=bunny_scale, translate=shift, name="bunny")
+    blo, bhi = bunny.bounds()
+    if bhi[1] > gate_level - 2 * dx or np.any(blo[[0, 2]] < 0) or bhi[0] > L or bhi[2] > B:
+        raise ValueError(f"bunny_drop: the bunny ({np.round(bhi - blo, 3).tolist()} m) does not fit under the gates at "
+                         f"{gate_level} m in the tank {tank}")
+    th = 4 * dx
+    tank_shape = Tank((0.0, 0.0, 0.0), (L, Ht, B), th)
+    y0, y1 = gate_level - th, gate_level
+    left = Box((-0.5 * L - th, y0, -th), (0.5 * L, y1, B + th))
+    right = Box((0.5 * L, y0, -th), (1.5 * L + th, y1, B + th))
+    travel = 0.5 * L + th
+    bodies = (Body(tank_shape, "tank"), Body(bunny, "bunny"),
+              Body(left, "gate_left", gate_slide(gate_speed, travel, (-1.0, 0.0, 0.0))),
+              Body(right, "gate_right", gate_slide(gate_speed, travel, (1.0, 0.0, 0.0))))
+    shapes = [b.shape for b in bodies]
+    x = _fill(shapes, np.array([0.0, gate_level, 0.0]), np.array([L, gate_level + water_height, B]), dx)
+    p = rho0 * G * (gate_level + water_height - x[:, 1])
+    top = bunny.vertices[np.argmax(bunny.vertices[:, 1])]
+    front = bunny.vertices[np.argmin(bunny.vertices[:, 0])]
+    sensors = (Sensor("back", tuple(top), (0.0, 1.0, 0.0)), Sensor("front", tuple(front), (-1.0, 0.0, 0.0)))
+    return Scene(
+        name="bunny", dim=3, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
+        effects=tuple(water_effects(3, nu, shifting)), domain=(np.zeros(3), np.array((L, Ht + 0.2, B))),
+        velocity_scale=math.sqrt(2 * G * (gate_level + water_height)), sensors=sensors,
+        info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path,
+                  mesh_repairs=list(bunny.repairs), bunny_bounds=[blo.tolist(), bhi.tolist()],
+                  time_scale=math.sqrt((gate_level + water_height) / G),
+                  pressure_scale=rho0 * G * (gate_level + water_height)),
+    )
+
+
+SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break, "obstacle": obstacle_dam_break,
+          "bunny": bunny_drop}

@@ -75,6 +75,31 @@ def default_params(scene: Scene, h_over_dx=1.3, marker_scale=None, relaxation_ti
     )
 
 
+def guard_reach(scene, walls, dx, samples=11):
+    """How far the wall guard's cell of each wall particle reaches beyond dx/2, per axis and side
+    ((n_w, dim) towards -axis, (n_w, dim) towards +axis): up to the surface of the particle's own body
+    along that axis when it lies between dx/2 and dx from the particle (an off-grid surface, and the
+    faces beside a corner: at dx = 20 mm the strip between a step's side face and its first column
+    was in no cell). Found by marching along the axis in the body's frame at t = 0."""
+    n_w, dim = walls.x.shape
+    lo, hi = np.zeros((n_w, dim)), np.zeros((n_w, dim))
+    near = np.nonzero(walls.depth < 1.5 * dx)[0]  # deeper particles have no surface within dx
+    t = np.linspace(0.5, 1.0, samples) * dx
+    for b, body in enumerate(scene.bodies):
+        ids = near[walls.body[near] == b]
+        if len(ids) == 0:
+            continue
+        for a in range(dim):
+            for sign, out in ((-1.0, lo), (1.0, hi)):
+                pts = walls.x[ids][:, None, :].repeat(samples, 1)
+                pts[..., a] += sign * t[None]
+                phi = body.shape.distance(pts.reshape(-1, dim))[0].reshape(len(ids), samples)
+                fluid = phi >= 0
+                first = np.where(fluid.any(1), np.argmax(fluid, 1), -1)
+                out[ids, a] = np.where(first >= 0, t[np.maximum(first, 0)] - 0.5 * dx, 0.0)
+    return lo, hi
+
+
 def _lattice_offsets(dim, reach):
     k = np.arange(-reach, reach + 1)
     mesh = np.meshgrid(*([k] * dim), indexing="ij")
@@ -183,7 +208,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     nw = jnp.asarray(walls.normal, dtype)
     surface_offset = dw[:, None] * nw  # wall particle -> its surface point
     surface_points = xw0 + surface_offset  # at rest (moving bodies add their offset)
-    reach_out = jnp.maximum(dw - 0.5 * dx, 0.0)[:, None] * jnp.abs(nw)  # wall guard: cell to surface
+    reach_lo, reach_hi = (jnp.asarray(r, dtype) for r in guard_reach(scene, walls, dx))  # wall guard
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -413,8 +438,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         off_new = x_new[:, None, :] - xw_pair
         # the cell reaches out along the normal to the surface when the surface lies beyond the cell
         # face (an off-grid wall: the surface of a first-layer particle can be up to dx from it)
-        half = 0.5 * dx * (1 + 1e-4) + ops.gather(reach_out, idx_wall_local)
-        in_cell = is_wall_j & jnp.all(jnp.abs(off_new) <= half, axis=-1)
+        tol = 0.5 * dx * (1 + 1e-4)
+        in_cell = is_wall_j & jnp.all((off_new <= tol + ops.gather(reach_hi, idx_wall_local))
+                                      & (-off_new <= tol + ops.gather(reach_lo, idx_wall_local)), axis=-1)
         behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
         behind = jnp.where(in_cell, behind, -jnp.inf)
         k_in = jnp.argmax(behind, axis=1)

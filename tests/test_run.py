@@ -86,3 +86,14 @@ def test_a_run_gone_unstable_stops_with_step_time_and_particle_named():
     # the same kick passes with the check off
     out, _ = jisph.simulate(solver, st, params, 10, chunk=10, speed_limit=None)
     assert int(out.step) == 10
+
+
+def test_simulate_runs_exactly_the_steps_asked_for():
+    """A run of 25 steps in chunks of 10 is 10 + 10 + 5 steps, not 30: a failure after the requested
+    end (the 5 mm dam break was kicked at step 4059 of 4039) must not count against the run."""
+    scene = _small_tank()
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    out, hist = jisph.simulate(solver, solver.init(params), params, 25, chunk=10, snapshot_every=1)
+    assert int(out.step) == 25 and len(hist.array("t")) == 25 and len(hist.snapshots) == 3
+    np.testing.assert_allclose(hist.snapshots[-1]["t"], 25 * solver.dt, rtol=1e-6)

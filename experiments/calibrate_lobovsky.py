@@ -1,0 +1,118 @@
+"""Calibrate h/dx and the marker distance of the 2-D Lobovský dam break (H = 300 mm) against the
+experiment's sensor 2 (run 5), and report every sensor before and after.
+
+    python experiments/calibrate_lobovsky.py                       # dx = 20 mm, to t* = 3.4, 8 adam steps
+    python experiments/calibrate_lobovsky.py --fit-sensors sensor2 sensor4 --loss shift
+
+The fit minimises one of jisph.losses (default ``impact``: centroid time and impulse of the first
+impact, windows t* in [2.2, 3.4]; run-to-run scatter of the peaks makes a point-wise loss against one
+run mostly a measure of that scatter). For every sensor with data (2 and 4) the first-impact arrival
+t*, first peak p* and impulse (as experiments/lobovsky.py) are printed before and after, with their
+errors, sensors not used in the fit included. Writes results/calibrate_lobovsky/{history.csv,
+summary.json, before_after.png}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import optax
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jisph  # noqa: E402
+from jisph import traces  # noqa: E402
+from jisph.calibrate import calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
+from jisph.plotting import plot_calibration  # noqa: E402
+from jisph.reference import default_data_dir  # noqa: E402
+from lobovsky import THRESHOLD, WINDOW  # noqa: E402
+
+IMPACT_WINDOW = (2.2, 3.4)  # t*: the first impact at sensors 2 and 4 (experiment: 2.46 and 2.77)
+
+
+def features(t_star, p_star):
+    return traces.first_impact(t_star, p_star, THRESHOLD, WINDOW)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dx", type=float, default=0.02)
+    ap.add_argument("--t-end", type=float, default=3.4, help="t* = t sqrt(g/H)")
+    ap.add_argument("--fit-sensors", nargs="+", default=["sensor2"])
+    ap.add_argument("--loss", choices=["impact", "smoothed", "shift"], default="impact")
+    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=0.08, help="adam, on parameters normalised to their bounds")
+    ap.add_argument("--h-bounds", type=float, nargs=2, default=(1.1, 1.6))
+    ap.add_argument("--marker-bounds", type=float, nargs=2, default=(0.5, 1.5))
+    ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
+    ap.add_argument("--out", default="results/calibrate_lobovsky")
+    a = ap.parse_args()
+    os.makedirs(a.out, exist_ok=True)
+
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3)
+    params = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=a.h_bounds[1]), params)
+    T, P = scene.info["time_scale"], scene.info["pressure_scale"]
+    n = int(math.ceil(a.t_end * T / solver.dt))
+    data = load_sensor_data([a.data or default_data_dir()], scene)
+    unknown = [s for s in a.fit_sensors if s not in data]
+    if unknown:
+        raise SystemExit(f"--fit-sensors {unknown}: the experiment has data for {sorted(data)} only")
+    fit_data = {k: data[k] for k in a.fit_sensors}
+    opts = dict(windows={k: [IMPACT_WINDOW] for k in fit_data}) if a.loss == "impact" else dict(width=0.05, t_range=(2.0, a.t_end))
+    loss = sensor_loss(solver, fit_data, n, a.loss, **opts)
+    fit = {"h_over_dx": tuple(a.h_bounds), "marker_scale": tuple(a.marker_bounds)}
+    print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
+          f"{n} steps to t* {a.t_end}; fitting {list(fit)} to {a.fit_sensors} ({a.loss} loss), adam lr {a.lr}", flush=True)
+    t0 = time.perf_counter()
+    res = calibrate(solver, params, loss, fit, n, optax.adam(a.lr), a.iterations, chunk=checkpoint_chunk(n),
+                    progress=lambda k, l, p, g: print(f"  {k:3d} loss {l:.4g}  " + "  ".join(
+                        f"{n_} {v:.4f} (grad {g[n_]:+.3g})" for n_, v in p.items()) + f"  [{time.perf_counter() - t0:.0f} s]",
+                        flush=True))
+    wall = time.perf_counter() - t0
+    best_loss, best = res.best()
+    after = params
+    for k, v in best.items():
+        after = set_param(after, k, np.asarray(v, np.float32))
+    series = {"before": sensor_series(solver, params, n), "after": sensor_series(solver, after, n)}
+    names = [s.name for s in scene.sensors]
+    report = {}
+    print(f"{res.status}: loss {res.loss[0]:.4g} -> {best_loss:.4g}; h/dx {res.params[0]['h_over_dx']:.4f} -> "
+          f"{best['h_over_dx']:.4f}, marker_scale {res.params[0]['marker_scale']:.4f} -> {best['marker_scale']:.4f} "
+          f"({len(res.loss)} gradient evaluations, {wall:.0f} s)")
+    for j, name in enumerate(names):
+        row = {}
+        for label, (ts, s) in series.items():
+            row[label] = features(ts / T, s[:, j] / P)
+        line = f"  {name}{' (fitted)' if name in fit_data else ''}:"
+        if name in data:
+            te, pe = data[name][0] / T, data[name][1] / P
+            row["experiment"] = features(te, pe)
+            for label in ("before", "after"):
+                err = [row[label][0] - row["experiment"][0], row[label][1] / row["experiment"][1] - 1,
+                       row[label][2] / row["experiment"][2] - 1]
+                row[label + "_error"] = err
+                line += (f"  {label}: arrival {row[label][0]:.3f} ({err[0]:+.3f}), peak {row[label][1]:.2f} "
+                         f"({100 * err[1]:+.0f} %), impulse {row[label][2]:.3f} ({100 * err[2]:+.0f} %)")
+            line += f"  [experiment {row['experiment'][0]:.3f} / {row['experiment'][1]:.2f} / {row['experiment'][2]:.3f}]"
+        else:
+            line += "  (no data) " + "  ".join(f"{label}: {row[label][0]:.3f} / {row[label][1]:.2f} / {row[label][2]:.3f}"
+                                             for label in ("before", "after"))
+        print(line)
+        report[name] = row
+    res.to_csv(os.path.join(a.out, "history.csv"))
+    plot_calibration(os.path.join(a.out, "before_after.png"), scene, data, series, res)
+    with open(os.path.join(a.out, "summary.json"), "w") as f:
+        json.dump(dict(dx=a.dx, t_end_star=a.t_end, steps=n, fit_sensors=a.fit_sensors, loss=a.loss, status=res.status,
+                       loss_before=res.loss[0], loss_best=best_loss, params_before=res.params[0], params_best=best,
+                       sensors=report, wall_time_s=wall), f, indent=1, default=float)
+    print(f"wrote {a.out}/history.csv, summary.json, before_after.png")
+
+
+if __name__ == "__main__":
+    main()
