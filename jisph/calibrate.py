@@ -9,9 +9,9 @@ update. Every iteration is one forward run and its reverse-mode gradient (``jisp
 pressure solves differentiated implicitly, memory bounded by ``chunk``).
 
 Returns a ``Calibration``: per iteration the loss, the parameters and d(loss)/d(parameter) in the
-parameters' own units. An iteration whose loss or gradient is not finite, or whose neighbour list
-overflowed after ``max_reallocations`` larger lists, stops the loop; what was computed is kept and
-``Calibration.status`` says why.
+parameters' own units. An iteration whose loss or gradient is not finite, whose neighbour list
+overflowed after ``max_reallocations`` larger lists, or an interrupt (Ctrl-C) stops the loop; what was
+computed is kept and ``Calibration.status`` says why.
 """
 from __future__ import annotations
 
@@ -164,7 +164,11 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
     k = 0
     while k < iterations + 1:  # the last evaluation reports the final parameters' loss
         t0 = time.perf_counter()
-        (val, overflow), g = vg(z)
+        try:
+            (val, overflow), g = vg(z)
+        except KeyboardInterrupt:  # keep what was computed
+            out.status = f"interrupted at iteration {k}"
+            break
         if bool(jnp.any(overflow)):
             if reallocs >= max_reallocations:
                 out.status = f"stopped: neighbour list still overflows after {reallocs} larger lists"

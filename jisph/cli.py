@@ -38,7 +38,7 @@ def _parser():
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scene file or a scene by name", description="Run a scene file (TOML, see "
                        "`python -c 'import jisph.scenefile as s; print(s.__doc__)'`) or a bare scene name.")
-    r.add_argument("scene", metavar="SCENE_OR_FILE", help="a .toml scene file or a scene name (`jisph scenes`)")
+    r.add_argument("scene", metavar="SCENE_OR_FILE", nargs="?", help="a .toml scene file or a scene name (`jisph scenes`)")
     r.add_argument("--set", dest="overrides", metavar="KEY=VALUE", nargs="+", action="extend", default=[],
                    help="override a key of the file, e.g. parameters.dx=0.02 config.boundary=pseudo_neumann end_time=1")
     r.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/<name>-<timestamp>)")
@@ -140,11 +140,10 @@ def cmd_calibrate(a):
         say(f"  iteration {k:3d}  loss {val:.5g}  " + "  ".join(f"{n} {v:.5g} (d/d {grad[n]:+.3g})" for n, v in prm.items())
             + f"  [{time.perf_counter() - t0:.0f} s]")
 
-    try:
-        res = cal.calibrate(solver, params, loss, fit, n_steps, opt, a.iterations, chunk=chunk, progress=progress)
-    except KeyboardInterrupt:
-        print("\njisph calibrate: interrupted", file=err)
-        return 130
+    res = cal.calibrate(solver, params, loss, fit, n_steps, opt, a.iterations, chunk=chunk, progress=progress)
+    if not res.loss:
+        print(f"jisph calibrate: {res.status}; nothing evaluated, nothing written", file=err)
+        return 130 if res.status.startswith("interrupted") else 1
     res.to_csv(os.path.join(out, "history.csv"))
     best_loss, best = res.best()
     fitted = dict(spec.data)
@@ -233,6 +232,13 @@ def cmd_run(a):
     from .scenefile import load_scene_file
 
     err = sys.stderr
+    if a.scene is None:  # `jisph run --set k=v FILE`: --set took the file too
+        names = [o for o in a.overrides if "=" not in o]
+        if len(names) != 1:
+            print("jisph run: error: give one SCENE_OR_FILE (a .toml file or a scene name)", file=err)
+            return 2
+        a.scene = names[0]
+        a.overrides = [o for o in a.overrides if "=" in o]
     try:
         spec = load_scene_file(a.scene, a.overrides)
     except ValueError as e:  # SceneFileError and the builders' own errors

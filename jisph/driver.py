@@ -238,7 +238,7 @@ def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=No
     try:
         # whole chunks (the end time is passed by less than one chunk, choose_chunks): one compilation
         state, hist = simulate(solver, state0, params, -(-n_steps // chunk) * chunk, chunk=chunk,
-                               snapshot_every=snapshot_every, progress=cb)
+                               snapshot_every=snapshot_every, progress=cb, speed_limit=spec.speed_limit)
     except RunFailed as e:
         _write(out_dir, spec, solver, e.history, e.state, chunk, snapshot_every, initial, "failed", error=e)
         e.out_dir = out_dir

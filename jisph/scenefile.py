@@ -8,6 +8,8 @@ A scene file names a scene of ``jisph.scenes.SCENES`` and sets what the run need
     end_time = 0.5              # s (required; may come from --set end_time=...)
     output_interval = 0.02      # s between particle snapshots (default: end_time / 10)
     sensor_interval = 0.001     # s between sensor samples (default: every step)
+    speed_limit = 3.0           # the run fails once a particle is faster than this multiple of the
+                                # scene's velocity scale (default 3; "none" switches the check off)
 
     [parameters]                # keyword arguments of the scene builder (see `jisph scenes`)
     dim = 2
@@ -63,6 +65,7 @@ from dataclasses import dataclass
 
 from . import effects as fx
 from .config import Config
+from .run import SPEED_LIMIT
 from .scene import Scene, Sensor
 from .scenes import SCENES
 from .step import default_params
@@ -70,7 +73,7 @@ from .step import default_params
 __all__ = ["SceneFileError", "RunSpec", "load_scene_file", "parse_overrides", "apply_overrides", "build",
            "dump_toml", "builder_parameters", "config_fields", "effect_parameters", "TOP_LEVEL_KEYS"]
 
-TOP_LEVEL_KEYS = ("scene", "description", "end_time", "output_interval", "sensor_interval", "parameters",
+TOP_LEVEL_KEYS = ("scene", "description", "end_time", "output_interval", "sensor_interval", "speed_limit", "parameters",
                   "config", "params", "effects", "sensors")
 SENSOR_KEYS = ("name", "position", "normal", "face")
 DEFAULT_SNAPSHOTS = 10  # output_interval defaults to end_time / DEFAULT_SNAPSHOTS
@@ -103,6 +106,7 @@ class RunSpec:
     overrides: tuple = ()
     description: str = ""
     path: str | None = None
+    speed_limit: float | None = SPEED_LIMIT  # x the scene's velocity scale; None: no check
 
     @property
     def name(self) -> str:
@@ -135,6 +139,7 @@ class RunSpec:
             end_time=self.end_time,
             output_interval=self.output_interval,
             sensor_interval=self.sensor_interval,
+            speed_limit=self.speed_limit,
         )
 
 
@@ -388,6 +393,13 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
     if output_interval is None:
         output_interval = end_time / DEFAULT_SNAPSHOTS
     sensor_interval = ck.positive(data.get("sensor_interval"), "sensor_interval")
+    speed_limit = data.get("speed_limit", SPEED_LIMIT)
+    if isinstance(speed_limit, str) and speed_limit.lower() == "none":
+        speed_limit = None
+    else:
+        speed_limit = ck.value(speed_limit, "speed_limit", float)
+        if not speed_limit > 0:
+            raise ck.error("speed_limit", f"must be > 0 (a multiple of the scene's velocity scale) or \"none\", got {speed_limit}")
 
     # builder arguments
     builder = SCENES[name]
@@ -518,7 +530,7 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
         scene = dataclasses.replace(scene, sensors=tuple(sensors))
 
     return RunSpec(scene=scene, config=config, params=params, end_time=end_time, output_interval=output_interval,
-                   sensor_interval=sensor_interval, scene_name=name, parameters=resolved, data=data, source=source,
+                   sensor_interval=sensor_interval, speed_limit=speed_limit, scene_name=name, parameters=resolved, data=data, source=source,
                    source_text=text, overrides=overrides, description=description, path=path)
 
 

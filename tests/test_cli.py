@@ -24,7 +24,8 @@ TINY = ["parameters.dx=0.05", f"parameters.depth={DEPTH}", "parameters.width=0.2
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("cli") / "run")
-    rc = main(["run", "hydrostatic", "--set", *TINY, "--out", out, "--quiet"])
+    # the scene after --set (which takes several values) is still found
+    rc = main(["run", "--set", *TINY, "hydrostatic", "--out", out, "--quiet"])
     assert rc == 0
     return out
 
@@ -137,7 +138,10 @@ def test_progress_line_rewrites_itself_on_a_terminal():
 
 
 def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, capsys):
-    def failing_simulate(solver, state, params, n_steps, chunk=100, snapshot_every=1, progress=None):
+    seen = {}
+
+    def failing_simulate(solver, state, params, n_steps, chunk=100, snapshot_every=1, progress=None, speed_limit=3.0):
+        seen["speed_limit"] = speed_limit
         hist = jisph.History()
         hist.snapshots.append(dict(t=0.01, x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p)))
         last = state.replace(t=state.t + 0.02)
@@ -145,8 +149,8 @@ def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, ca
 
     monkeypatch.setattr(driver, "simulate", failing_simulate)
     out = str(tmp_path / "failed")
-    rc = main(["run", "hydrostatic", "--set", *TINY, "--out", out, "--quiet"])
-    assert rc == 1
+    rc = main(["run", "hydrostatic", "--set", *TINY, "speed_limit=7", "--out", out, "--quiet"])
+    assert rc == 1 and seen["speed_limit"] == 7.0  # the scene file's speed limit reaches the run
     assert "non-finite values at step 4" in capsys.readouterr().err
     run = read_run(out)
     assert run["metadata"]["status"] == "failed" and "non-finite" in run["metadata"]["error"]
@@ -185,3 +189,8 @@ def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys
         assert msg in capsys.readouterr().err
     assert main(["calibrate", "hydrostatic", f"wall={data}", "--set", *TINY, "--quiet"]) == 2
     assert "sensors are ['bottom']" in capsys.readouterr().err
+
+
+def test_run_without_a_scene_says_so(capsys):
+    assert main(["run", "--set", "end_time=1", "--quiet"]) == 2
+    assert "give one SCENE_OR_FILE" in capsys.readouterr().err

@@ -96,3 +96,18 @@ def test_unusable_meshes_are_rejected_with_the_problem_named(tmp_path):
         solid_from_arrays(sheet_v, [[0, 0, 1]])
     with pytest.raises(MeshError, match="scale must be positive"):
         solid_from_arrays(sphere().vertices, sphere().faces, scale=-1.0)
+
+
+def test_the_bunny_scene_places_the_repaired_bunny_on_the_floor(shared_data):
+    import jisph
+    from jisph.geometry import fluid_clearance
+
+    scene = jisph.scenes.bunny_drop(dx=0.04)
+    lo, hi = (np.asarray(v) for v in scene.info["bunny_bounds"])
+    assert abs(lo[1]) < 1e-9 and hi[1] < scene.info["gate_level"]  # on the floor, under the gates
+    np.testing.assert_allclose(0.5 * (lo + hi)[[0, 2]], [0.25, 0.15], atol=1e-9)  # at the centre
+    assert "duplicate faces" in " ".join(scene.info["mesh_repairs"])
+    assert np.min(fluid_clearance(scene.shapes, scene.fluid_x)) >= 0.5 * scene.dx - 1e-9
+    assert np.all(scene.fluid_x[:, 1] > scene.info["gate_level"])  # the water starts on the gates
+    with pytest.raises(MeshError, match="does not exist"):
+        jisph.scenes.bunny_drop(dx=0.04, mesh="no/such/bunny.ply")

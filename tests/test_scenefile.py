@@ -171,6 +171,8 @@ ERRORS = [
     (["end_time=soon"], "end_time", "number"),
     (["output_interval=-0.1"], "output_interval", "> 0"),
     (["sensor_interval=0"], "sensor_interval", "> 0"),
+    (["speed_limit=-1"], "speed_limit", "> 0"),
+    (["speed_limit=fast"], "speed_limit", "number"),
     (["parameters=3"], "parameters", "table"),
     (['sensors=[{name = "a", position = [0.1, 0.0, 0.0], normal = [0.0, 1.0]}]'], "sensors[0].position", "2"),
     (['sensors=[{name = "a", position = [0.1, 0.0], normal = [0.0, 0.0]}]'], "sensors[0].normal", "zero"),
@@ -226,3 +228,9 @@ def test_missing_things():
         load_scene_file("no_such.toml")
     with pytest.raises(ValueError, match="end_time"):  # an override without '='
         load_scene_file("hydrostatic", ["end_time"])
+
+
+def test_speed_limit_is_read_and_reaches_the_run():
+    assert load_scene_file(HYDRO).speed_limit == 3.0
+    assert load_scene_file(HYDRO, ["speed_limit=5"]).speed_limit == 5.0
+    assert load_scene_file(HYDRO, ["speed_limit=none"]).speed_limit is None

@@ -1,0 +1,96 @@
+"""Seed paper §3.3: water falling onto the Stanford bunny between two opening gates (3-D).
+
+    python experiments/bunny.py                                   # scenes/bunny_3d.toml (dx = 20 mm, 2 s)
+    python experiments/bunny.py --set parameters.dx=0.04 end_time=0.4   # quick look
+
+Runs the scene file through jisph.driver (run.h5 + run.xdmf with pressure snapshots, sensors.csv),
+writes the PNG snapshots (jisph plot: centre plane coloured by pressure), and checks at every
+snapshot: fluid particles inside any solid (exact signed distance to the tank, the bunny mesh and
+the gates at their positions), the particle count, non-finite values. At the end, if the water has
+come to rest (largest speed < 0.05 m/s), the pressure of the bunny's wall particles (their marker
+values, on the surface) is compared with rho g (depth below the free surface), binned by depth.
+Writes results/bunny/summary.json beside the run directory.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from jisph import driver, io
+from jisph.plotting import plot_run
+from jisph.run import RunFailed
+from jisph.scenefile import load_scene_file
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def clearance(scene, solver, t, x):
+    """Signed distance of each fluid particle to the nearest solid, moving gates at time t."""
+    out = np.full(len(x), np.inf)
+    for b in scene.bodies:
+        off = np.zeros(scene.dim) if b.motion is None else np.asarray(b.motion(t)[0])
+        out = np.minimum(out, b.shape.distance(x - off[None])[0])
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene", nargs="?", default=os.path.join(HERE, "..", "scenes", "bunny_3d.toml"))
+    ap.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", default="results/bunny")
+    a = ap.parse_args()
+    spec = load_scene_file(a.scene, a.overrides)
+    run_dir = os.path.join(a.out, "run")
+    t0 = time.perf_counter()
+    status = "done"
+    try:
+        driver.run_spec(spec, run_dir, progress=True, stream=sys.stderr)
+    except RunFailed as e:
+        status = f"failed: {e}"
+        print(f"RUN FAILED: {e}", flush=True)
+    wall = time.perf_counter() - t0
+    run = io.read_run(run_dir)
+    from jisph.scenefile import build
+
+    solver, _ = build(spec)
+    scene = spec.scene
+    n_f = scene.n_fluid
+    worst, counts, finite = 0.0, [], True
+    for snap in run["snapshots"]:
+        x = snap["x"][snap["kind"] == 0] if "kind" in snap else snap["x"][:n_f]
+        counts.append(len(x))
+        finite &= bool(np.all(np.isfinite(x)))
+        worst = min(worst, float(np.min(clearance(scene, solver, snap["t"], x))))
+    written, _ = plot_run(run_dir)
+    last = run["snapshots"][-1]
+    kind = last.get("kind")
+    u = last["u"][kind == 0] if kind is not None else last["u"][:n_f]
+    x = last["x"][kind == 0] if kind is not None else last["x"][:n_f]
+    rest = float(np.max(np.linalg.norm(u, axis=1))) < 0.05
+    bunny_cmp = None
+    if rest:
+        pw = last["p"][kind == 1] if kind is not None else None
+        w = solver.walls
+        sel = (w.body == 1) & (w.depth < 0.75 * scene.dx)
+        surf = w.x[sel] + (w.depth[sel])[:, None] * w.normal[sel]
+        free = float(np.percentile(x[:, 1], 99.5))
+        depth = free - surf[:, 1]
+        ok = depth > 2 * scene.dx
+        rel = (pw[sel][ok] - scene.rho0 * 9.81 * depth[ok]) / (scene.rho0 * 9.81 * depth[ok])
+        bunny_cmp = dict(n=int(ok.sum()), median_rel_error=float(np.median(rel)), p90_abs_rel_error=float(np.percentile(np.abs(rel), 90)))
+    res = dict(status=status, n_fluid=n_f, n_wall=int(len(solver.walls.x)), n_bunny_wall=int(np.sum(solver.walls.body == 1)),
+               dx=scene.dx, dt=solver.dt, steps=int(round(run["snapshots"][-1]["t"] / solver.dt)), wall_time_s=wall,
+               t_end=float(run["snapshots"][-1]["t"]), deepest_inside_solid_m=-worst, count_conserved=all(c == n_f for c in counts),
+               finite=finite, at_rest=rest, bunny_pressure=bunny_cmp, pngs=written, mesh_repairs=scene.info.get("mesh_repairs"))
+    print(json.dumps(res, indent=1))
+    with open(os.path.join(a.out, "summary.json"), "w") as f:
+        json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
