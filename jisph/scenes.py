@@ -107,14 +107,7 @@ def hydrostatic_tank(
 
 def gate_lift(speed: float, travel: float, dim: int):
     """Rigid upward motion at constant ``speed`` (m/s) from t = 0 until lifted by ``travel`` (m)."""
-
-    def motion(t):
-        lifted = speed * t
-        moving = lifted < travel
-        e = jnp.zeros((dim,)).at[1].set(1.0)
-        return e * jnp.minimum(lifted, travel), e * jnp.where(moving, speed, 0.0), jnp.zeros((dim,))
-
-    return motion
+    return gate_slide(speed, travel, np.eye(dim)[1], dim)
 
 
 def lobovsky_dam_break(
