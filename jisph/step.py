@@ -130,9 +130,8 @@ class StepContext:
         return self._cached("wall_velocity", f)
 
     def _wall_velocity(self):
-        compl = self.marker_completeness
-        dry = compl < self.config.dry_threshold
-        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / jnp.where(dry, 1.0, compl)[:, None]
+        dry = self.marker_dry
+        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / self.marker_completeness_safe[:, None]
         U = self.wall_u
         if self.config.wall_velocity == "no_slip":
             uw = 2.0 * U - um
@@ -279,6 +278,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             return jax.ops.segment_sum(flat, idx_wall_local.reshape(-1), num_segments=n_w + 1)[:n_w]
 
         compl_m = to_walls(w_m)
+        dry_m = compl_m < config.dry_threshold
+        # a dry marker's completeness may be 0: divide by 1 there (its value is replaced), so that no
+        # 0/0 enters the derivative (in float32 a floor of 1e-30 squares to 0)
+        compl_safe = jnp.where(dry_m, 1.0, compl_m)
 
         # 2. density and the free surface
         w0 = kernel.w(jnp.zeros((), dtype), h)
@@ -289,7 +292,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # waterline (dry markers) would fill a corner particle's support and hide the free surface
         # (in a 3-D tank corner div r read 2.47 against the 2.4 threshold; 2.16 without the dry walls),
         # and a splash touching only dry walls would be an interior row without fluid neighbours.
-        wet_j = ops.gather(compl_m >= config.dry_threshold, idx_wall_local)
+        wet_j = ops.gather(~dry_m, idx_wall_local)
         v_wet = jnp.where(is_wall_j & ~wet_j, 0.0, v_all)
         ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
         div_r = ops.position_divergence(pf, v_wet)
@@ -320,7 +323,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # 3. predictor
         ctx = StepContext(
             config=config, dtype=dtype, dx=dx, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
-            volume=volume, marker_weight=w_m, marker_completeness=compl_m, to_walls=to_walls, wall_u=uw, wall_n=nw,
+            volume=volume, marker_weight=w_m, marker_completeness_safe=compl_safe, marker_dry=dry_m, to_walls=to_walls,
+            wall_u=uw, wall_n=nw,
             idx_fluid_only=idx_fluid_only, idx_wall_local=idx_wall_local, is_wall_j=is_wall_j,
             normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c,
         )
@@ -363,11 +367,6 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             pj = ops.gather(pv, idx_fluid_only)
             off = jnp.sum(a_f * jnp.where(interior_j, pj, 0.0), axis=1)
             return jnp.where(interior, diag * pv - off, diag * pv)
-
-        dry_m = compl_m < config.dry_threshold
-        # a dry marker's completeness may be 0: divide by 1 there (its value is replaced by 0), so that
-        # no 0/0 enters the derivative (in float32 a floor of 1e-30 squares to 0)
-        compl_safe = jnp.where(dry_m, 1.0, compl_m)
 
         def marker_values(p_fluid):
             if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
