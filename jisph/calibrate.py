@@ -152,10 +152,13 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
         raise ValueError(f"calibrate: chunk {chunk} does not divide n_steps {n_steps}")
     optimizer = optimizer if optimizer is not None else optax.adam(0.05)
     state = state if state is not None else solver.init(params)
-    state = solver.reallocate(state, params, extra_capacity=extra_capacity)
-    f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, state)
-    vg = jax.jit(jax.value_and_grad(f, has_aux=True))
-    update = _make_update(optimizer, f)
+
+    def compiled(capacity):  # the objective for a start state with a neighbour list of this much room
+        st = solver.reallocate(state, params, extra_capacity=capacity)
+        f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st)
+        return jax.jit(jax.value_and_grad(f, has_aux=True)), _make_update(optimizer, f), lo, span
+
+    vg, update, lo, span = compiled(extra_capacity)
     theta0 = np.array([float(get_param(params, n)) for n in names])
     z = jnp.asarray((theta0 - np.asarray(lo)) / np.asarray(span), dtype=jnp.result_type(float))
     opt_state = optimizer.init(z)
@@ -175,10 +178,7 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
                 break
             reallocs += 1
             extra_capacity *= 2
-            state = solver.reallocate(state, params, extra_capacity=extra_capacity)
-            f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, state)
-            vg = jax.jit(jax.value_and_grad(f, has_aux=True))
-            update = _make_update(optimizer, f)
+            vg, update, lo, span = compiled(extra_capacity)
             continue
         theta = np.asarray(lo + span * z)
         grad = np.asarray(g) / np.asarray(span)  # d loss / d theta
