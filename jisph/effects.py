@@ -14,6 +14,8 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 
+from . import operators as ops
+
 
 
 class Effect(NamedTuple):
@@ -79,9 +81,49 @@ def particle_shifting(coefficient: float = 0.05, max_shift: float = 0.1) -> Effe
     return Effect("particle_shifting", {"coefficient": float(coefficient), "max_shift": float(max_shift)}, shift=shift)
 
 
+def particle_collision(min_distance: float = 0.5) -> Effect:
+    """Separates fluid particles that end a step closer than ``min_distance * dx`` (a position-only
+    collision, after the MPS collision models of Lee et al. 2011): each member of such a pair moves half
+    the shortfall away from the other, the total move capped at ``min_distance * dx / 2``.
+
+    Why: the kernel gradient vanishes at r = 0, so neither the pressure gradient nor Fickian shifting can
+    separate coincident particles; the wall guard projects particles that run into a concave corner onto
+    the same point, and such clumps (11 particles within 0.2 dx) read 1.2-1.5x the lattice density and
+    drew megapascals from the density-invariance source. A pair at (almost) the same point separates
+    along a direction hashed from its two indices (antisymmetric, so momentum-like sums stay zero).
+    """
+
+    def shift(ctx, prm, x_new):
+        n, dim = x_new.shape
+        r_min = prm["min_distance"] * ctx.dx
+        j = ctx.idx_fluid_only
+        valid = j < n
+        xij = x_new[:, None, :] - ops.gather(x_new, j)  # from j to i
+        r = jnp.sqrt(jnp.sum(xij * xij, -1) + (1e-12 * ctx.dx) ** 2)
+        i = jnp.arange(n)[:, None]
+        lo, hi = jnp.minimum(i, j), jnp.maximum(i, j)
+        sign = jnp.where(i < j, 1.0, -1.0).astype(x_new.dtype)
+        phase = (lo * 0.618034 + hi * 0.414214) * 2 * jnp.pi
+        if dim == 2:
+            e_hash = jnp.stack([jnp.cos(phase), jnp.sin(phase)], -1)
+        else:
+            z = jnp.cos(phase * 1.3)
+            s_ = jnp.sqrt(jnp.maximum(1 - z * z, 0.0))
+            e_hash = jnp.stack([s_ * jnp.cos(phase), s_ * jnp.sin(phase), z], -1)
+        e = jnp.where((r > 1e-3 * ctx.dx)[..., None], xij / r[..., None], sign[..., None] * e_hash.astype(x_new.dtype))
+        close = valid & (r < r_min)
+        dr = jnp.sum(jnp.where(close[..., None], 0.5 * (r_min - r)[..., None] * e, 0.0), axis=1)
+        cap = 0.5 * r_min
+        norm = jnp.sqrt(jnp.sum(dr * dr, -1, keepdims=True) + 1e-30)
+        return dr * jnp.minimum(1.0, cap / norm)
+
+    return Effect("particle_collision", {"min_distance": float(min_distance)}, shift=shift)
+
+
 EFFECTS = {
     "gravity": gravity,
     "laminar_viscosity": laminar_viscosity,
     "sps_turbulence": sps_turbulence,
     "particle_shifting": particle_shifting,
+    "particle_collision": particle_collision,
 }

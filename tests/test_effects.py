@@ -70,3 +70,48 @@ def test_no_slip_walls_brake_a_flow_along_the_floor_more_than_slip_walls():
         return float(jnp.mean(st.u[low, 0]))
 
     assert momentum_after("no_slip") < momentum_after("slip") - 0.005
+
+
+def _collide(x, dx, min_distance=0.5):
+    """Applies particle_collision's shift to positions x, every particle a neighbour of every other."""
+    from types import SimpleNamespace
+
+    n = len(x)
+    idx = np.array([[j for j in range(n) if j != i] for i in range(n)])
+    ctx = SimpleNamespace(dx=dx, idx_fluid_only=jnp.asarray(idx))
+    eff = fx.particle_collision(min_distance)
+    return np.asarray(eff.shift(ctx, eff.defaults, jnp.asarray(x)))
+
+
+def test_collision_separates_coincident_particles_and_leaves_the_lattice_alone():
+    """The kernel gradient is zero at r = 0, so pressure and Fickian shifting cannot part two
+    particles at one point (the wall guard puts such pairs in concave corners); the collision does, by
+    min_distance * dx, each moving half, with no net displacement."""
+    dx = 0.01
+    x = np.array([[0.1, 0.1], [0.1, 0.1], [0.1 + 2 * dx, 0.1]])
+    d = _collide(x, dx)
+    x1 = x + d
+    assert abs(np.linalg.norm(x1[0] - x1[1]) - 0.5 * dx) < 1e-6 * dx
+    np.testing.assert_allclose(d[2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(d.sum(0), 0.0, atol=1e-9)
+    # a close but not coincident pair parts along its line
+    x = np.array([[0.0, 0.0], [0.2 * dx, 0.1 * dx]])
+    d = _collide(x, dx)
+    e = (x[1] - x[0]) / np.linalg.norm(x[1] - x[0])
+    assert np.dot(d[1], e) > 0 and abs(d[1][0] * e[1] - d[1][1] * e[0]) < 1e-6 * dx
+    assert abs(np.linalg.norm((x + d)[1] - (x + d)[0]) - 0.5 * dx) < 1e-6 * dx
+    # particles on the lattice (spacing dx > 0.5 dx) do not move
+    g = np.stack(np.meshgrid(np.arange(4) * dx, np.arange(4) * dx), -1).reshape(-1, 2)
+    np.testing.assert_array_equal(_collide(g, dx), 0.0)
+
+
+def test_collision_parts_a_corner_clump():
+    """Eleven particles within 0.2 dx of one point (as measured in a wedge's corner before the
+    collision existed) end at least 0.3 dx apart after a few steps' worth of corrections."""
+    dx = 0.01
+    rng = np.random.default_rng(0)
+    x = 0.5 + 0.2 * dx * rng.uniform(-1, 1, (11, 2))
+    for _ in range(20):
+        x = x + _collide(x, dx)
+    r = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(11)
+    assert r.min() > 0.3 * dx
