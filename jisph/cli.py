@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import os
 import sys
 import time
 
@@ -43,6 +44,8 @@ def _parser():
                    help="override a key of the file, e.g. parameters.dx=0.02 config.boundary=pseudo_neumann end_time=1")
     r.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/<name>-<timestamp>)")
     r.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
+    r.add_argument("--resume", metavar="DIR", default=None,
+                   help="continue the stopped run in DIR from its last checkpoint (no SCENE_OR_FILE; its scene.toml is used)")
     sub.add_parser("scenes", help="list the scenes, their parameters, the Config fields and the effects")
     p = sub.add_parser("plot", help="write sensors.png and snapshots.png for a run directory")
     p.add_argument("run_dir", metavar="DIR")
@@ -227,11 +230,17 @@ def cmd_scenes(out=None):
 
 
 def cmd_run(a):
-    from .driver import run_spec
+    from .driver import resume_run, run_spec
     from .run import RunFailed
     from .scenefile import load_scene_file
 
     err = sys.stderr
+    if a.resume is not None:
+        if a.scene is not None or a.overrides or a.out is not None:
+            print("jisph run: error: --resume DIR takes no SCENE_OR_FILE, --set or --out (the run's scene.toml and "
+                  "directory are used)", file=err)
+            return 2
+        return _finish_run(lambda: resume_run(a.resume, progress=not a.quiet, stream=err), a, a.resume)
     if a.scene is None:  # `jisph run --set k=v FILE`: --set took the file too
         names = [o for o in a.overrides if "=" not in o]
         if len(names) != 1:
@@ -244,22 +253,32 @@ def cmd_run(a):
     except ValueError as e:  # SceneFileError and the builders' own errors
         print(f"jisph run: error: {e}", file=err)
         return 2
+    return _finish_run(lambda: run_spec(spec, a.out, progress=not a.quiet, stream=err), a, spec.source)
+
+
+def _finish_run(go, a, source):
+    from .driver import CHECKPOINT
+    from .run import RunFailed
+
+    err = sys.stderr
     t0 = time.perf_counter()
     try:
-        res = run_spec(spec, a.out, progress=not a.quiet, stream=err)
+        res = go()
     except RunFailed as e:
-        print(f"jisph run: failed: {e}", file=err)
         out_dir = getattr(e, "out_dir", None)
+        print(f"\njisph run: {'interrupted' if e.interrupted else 'failed'}: {e}", file=err)
         if out_dir:
-            print(f"jisph run: partial output in {out_dir}", file=err)
+            print(f"jisph run: output up to there in {out_dir}"
+                  + (f"; continue with `jisph run --resume {out_dir}`" if os.path.exists(os.path.join(out_dir, CHECKPOINT)) else ""),
+                  file=err)
             print(out_dir)
-        return 1
-    except ValueError as e:  # e.g. make_solver rejecting a combination
-        print(f"jisph run: error: {spec.source}: {e}", file=err)
+        return 130 if e.interrupted else 1
+    except FileNotFoundError as e:
+        print(f"jisph run: error: {e}", file=err)
         return 2
-    except KeyboardInterrupt:
-        print("\njisph run: interrupted (simulate keeps no partial history: nothing written but scene.toml)", file=err)
-        return 130
+    except ValueError as e:  # e.g. make_solver rejecting a combination
+        print(f"jisph run: error: {source}: {e}", file=err)
+        return 2
     if not a.quiet:
         m = res.metadata
         print(f"jisph run: {m['steps']} steps to t = {m['t_end']:.4g} s in {time.perf_counter() - t0:.1f} s "

@@ -15,6 +15,11 @@ with a progress line on stderr, and writes into ``out_dir`` (``jisph.io.write_ru
 * ``/metadata``: the scene file text, the resolved parameters/config/params/effects/sensors, dt,
   particle counts, steps, wall time, CG iterations, the run's warnings and its status.
 
+* ``checkpoint.npz``: the state (with its neighbour list) and the history so far, rewritten at every
+  snapshot while the run goes; ``resume_run(out_dir)`` (``jisph run --resume DIR``) continues a run
+  that was stopped (killed, Ctrl-C, a machine going away) from there, to the same result as an
+  uninterrupted run (tested bit for bit). It is removed when the run completes.
+
 The run stops at the first chunk boundary at or after ``end_time`` (``choose_chunks`` keeps the
 overshoot under 2 % of the run and under 200 steps). If ``simulate`` raises ``RunFailed`` what it had is written (status
 "failed", the message in the metadata) and the exception is re-raised with ``out_dir`` attached.
@@ -33,6 +38,7 @@ from . import io
 from .run import History, RunFailed, simulate
 from .scenefile import RunSpec, build
 
+CHECKPOINT = "checkpoint.npz"
 MAX_CHUNK = 200  # steps
 MIN_CHUNKS = 50  # a run has at least this many chunks (when it has that many steps)
 SCENE_COPY = "scene.toml"
@@ -209,42 +215,141 @@ def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, s
     return meta
 
 
+def save_checkpoint(path, state, hist: History, layout: dict):
+    """The run so far, enough to resume it exactly: the state arrays, the neighbour list (indices,
+    reference positions, capacity), the per-step diagnostics, the snapshots and the run layout.
+    Written to a temporary file and renamed, so a kill while writing leaves the previous one."""
+    import json
+
+    arrays = dict(
+        x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p), p_wall=np.asarray(state.p_wall),
+        t=np.asarray(state.t), step=np.asarray(state.step), surface=np.asarray(state.surface),
+        nbrs_idx=np.asarray(state.nbrs.idx), nbrs_reference=np.asarray(state.nbrs.reference_position),
+        nbrs_error=np.asarray(state.nbrs.error.code),
+    )
+    for k in hist.diagnostics:
+        arrays[f"diag_{k}"] = hist.array(k)
+    for i, sn in enumerate(hist.snapshots):
+        for k, v in sn.items():
+            arrays[f"snap{i}_{k}"] = np.asarray(v)
+    info = dict(layout, n_snapshots=len(hist.snapshots), wall_time=hist.wall_time, reallocations=hist.reallocations,
+                warnings=hist.warnings, max_occupancy=int(state.nbrs.max_occupancy),
+                cell_list_capacity=state.nbrs.cell_list_capacity)
+    arrays["info"] = np.frombuffer(json.dumps(info).encode(), dtype=np.uint8)
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path, solver, params):
+    """(state, history, layout) from ``save_checkpoint``'s file, the state rebuilt on ``solver``."""
+    import json
+
+    import jax.numpy as jnp
+    from jax_md.partition import PartitionError
+
+    with np.load(path) as ck:
+        d = {k: ck[k] for k in ck.files}
+    info = json.loads(bytes(d.pop("info")).decode())
+    state = solver.init(params)
+    if d["x"].shape != state.x.shape:
+        raise ValueError(f"{path}: the checkpoint has {d['x'].shape[0]} fluid particles, the scene file builds "
+                         f"{state.x.shape[0]}: not a checkpoint of this run")
+    nbrs = state.nbrs.set(idx=jnp.asarray(d["nbrs_idx"]), reference_position=jnp.asarray(d["nbrs_reference"]),
+                          error=PartitionError(jnp.asarray(d["nbrs_error"])), max_occupancy=info["max_occupancy"],
+                          cell_list_capacity=info["cell_list_capacity"])
+    state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
+                            p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
+                            nbrs=nbrs, surface=jnp.asarray(d["surface"]))
+    hist = History()
+    for k in [k[5:] for k in d if k.startswith("diag_")]:
+        hist.diagnostics[k] = [d[f"diag_{k}"]]
+    for i in range(info["n_snapshots"]):
+        pre = f"snap{i}_"
+        hist.snapshots.append({k[len(pre):]: (float(v) if k == pre + "t" else v) for k, v in d.items() if k.startswith(pre)})
+    hist.wall_time, hist.reallocations, hist.warnings = info["wall_time"], info["reallocations"], list(info["warnings"])
+    return state, hist, info
+
+
+def _merge(first: History, then: History) -> History:
+    out = History(wall_time=first.wall_time + then.wall_time, reallocations=first.reallocations + then.reallocations,
+                  warnings=first.warnings + then.warnings, snapshots=first.snapshots + then.snapshots)
+    for k in set(first.diagnostics) | set(then.diagnostics):
+        out.diagnostics[k] = first.diagnostics.get(k, []) + then.diagnostics.get(k, [])
+    return out
+
+
 def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=None) -> RunResult:
     """Run ``spec`` and write its output into ``out_dir`` (default ``default_out_dir(spec)``).
 
     ``progress``: True for the progress line on ``stream`` (default stderr), False for none, or a
     callable ``(state, diag, elapsed)`` passed to ``simulate``. Raises ``RunFailed`` (after writing
     what the run had; ``err.out_dir`` says where)."""
-    solver, params = build(spec)
     out_dir = out_dir or default_out_dir(spec)
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, SCENE_COPY), "w", encoding="utf-8") as f:
         f.write(spec.effective_toml())
+    return _run(spec, out_dir, progress, stream)
+
+
+def resume_run(out_dir: str, progress=True, stream=None) -> RunResult:
+    """Continue the run in ``out_dir`` (its ``scene.toml`` and ``checkpoint.npz``) to its end time and
+    write its output as ``run_spec`` would have. Raises FileNotFoundError if there is nothing to resume."""
+    from .scenefile import load_scene_file
+
+    ck = os.path.join(out_dir, CHECKPOINT)
+    if not os.path.isfile(ck):
+        done = os.path.isfile(os.path.join(out_dir, io.RUN_FILE))
+        raise FileNotFoundError(f"{out_dir}: no {CHECKPOINT} to resume from"
+                                + (" (the run is complete, or was written before checkpoints existed)" if done else ""))
+    spec = load_scene_file(os.path.join(out_dir, SCENE_COPY))
+    return _run(spec, out_dir, progress, stream, resume_from=ck)
+
+
+def _run(spec, out_dir, progress, stream, resume_from=None):
+    solver, params = build(spec)
     n_steps, chunk, snapshot_every = choose_chunks(solver.dt, spec.end_time, spec.output_interval)
+    total = -(-n_steps // chunk) * chunk  # whole chunks (the end time is passed by less than one): one compilation
+    layout = dict(total_steps=total, chunk=chunk, snapshot_every=snapshot_every)
     state0 = solver.init(params)
     initial = snapshot_with_walls(solver, dict(t=0.0, x=state0.x, u=state0.u, p=state0.p))
+    before = History()
+    if resume_from is not None:
+        state0, before, saved = load_checkpoint(resume_from, solver, params)
+        if any(saved[k] != v for k, v in layout.items()):
+            raise ValueError(f"{resume_from}: saved for {saved['total_steps']} steps in chunks of {saved['chunk']}, "
+                             f"the scene file now gives {total} in chunks of {chunk}: not a checkpoint of this run")
+    done = int(state0.step)
+    ck_path = os.path.join(out_dir, CHECKPOINT)
     printer = None
     if progress is True:
-        total = -(-n_steps // chunk) * chunk
         printer = Progress(spec.end_time, solver.dt, total, stream=stream)
         cb = printer
         printer.stream.write(
             f"{spec.name}: {spec.scene.dim}-D {spec.scene_name}, {spec.scene.n_fluid} fluid + {len(solver.walls.x)} wall "
             f"particles, dt = {solver.dt:.4g} s, {total} steps in chunks of {chunk} (the first one compiles), "
-            f"a snapshot every {snapshot_every} chunk(s); output in {out_dir}\n")
+            f"a snapshot every {snapshot_every} chunk(s); output in {out_dir}"
+            + (f"; resumed at step {done} (t = {float(state0.t):.4g} s)" if resume_from else "") + "\n")
         printer.stream.flush()
     else:
         cb = progress or None
+
+    def checkpoint(state, hist):
+        save_checkpoint(ck_path, state, _merge(before, hist), layout)
+
     try:
-        # whole chunks (the end time is passed by less than one chunk, choose_chunks): one compilation
-        state, hist = simulate(solver, state0, params, -(-n_steps // chunk) * chunk, chunk=chunk,
-                               snapshot_every=snapshot_every, progress=cb, speed_limit=spec.speed_limit)
+        state, hist = simulate(solver, state0, params, total - done, chunk=chunk, snapshot_every=snapshot_every,
+                               progress=cb, speed_limit=spec.speed_limit, checkpoint=checkpoint)
     except RunFailed as e:
-        _write(out_dir, spec, solver, e.history, e.state, chunk, snapshot_every, initial, "failed", error=e)
+        status = "interrupted" if e.interrupted else "failed"
+        _write(out_dir, spec, solver, _merge(before, e.history), e.state, chunk, snapshot_every, initial, status, error=e)
         e.out_dir = out_dir
         raise
     finally:
         if printer is not None:
             printer.close()
+    hist = _merge(before, hist)
     meta = _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, "completed")
+    if os.path.exists(ck_path):
+        os.remove(ck_path)
     return RunResult(out_dir, solver, params, state, hist, meta)

@@ -28,6 +28,7 @@ class History:
     snapshots: list = field(default_factory=list)  # dicts with t, x, u, p (fluid) and p_wall (wall particles)
     wall_time: float = 0.0
     reallocations: int = 0
+    last_state: object = None  # the state after the last finished chunk (what an interrupted run keeps)
     warnings: list = field(default_factory=list)  # solver health, one line per chunk that had trouble
 
     def append(self, diag: Diagnostics):
@@ -44,6 +45,7 @@ class RunFailed(RuntimeError):
         super().__init__(message)
         self.history = history
         self.state = state
+        self.interrupted = False  # True: stopped by Ctrl-C, not by a guard
 
 
 @functools.lru_cache(maxsize=32)
@@ -92,25 +94,41 @@ SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this mu
 
 
 def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 100, snapshot_every: int = 1,
-             progress: Callable | None = None, speed_limit: float | None = SPEED_LIMIT) -> tuple[State, History]:
+             progress: Callable | None = None, speed_limit: float | None = SPEED_LIMIT,
+             checkpoint: Callable | None = None) -> tuple[State, History]:
     """Advance ``n_steps`` steps in chunks of ``chunk`` (a last, shorter chunk makes up the rest: one
-    more compilation). Returns the final state and History.
+    more compilation, 5-10 s for a dam break; whole chunks avoid it). Returns the final state and History.
 
     ``speed_limit``: a particle faster than ``speed_limit * scene.velocity_scale`` (e.g. 3 x 2.5 sqrt(gH)
     in the dam break) means the run has gone unstable even if every value is still finite; the run
     stops with ``RunFailed`` naming the step, the time and the particle. None disables the check.
+    ``checkpoint(state, history)`` is called after each snapshot (``jisph.driver`` saves the run there,
+    for ``jisph run --resume``). Ctrl-C (KeyboardInterrupt) between or inside chunks ends the run with
+    ``RunFailed`` (``interrupted`` True) carrying the history and state of the last finished chunk.
     """
     if chunk < 1 or n_steps < 0:
         raise ValueError(f"simulate: chunk must be >= 1 and n_steps >= 0 (got chunk={chunk}, n_steps={n_steps})")
     hist = History()
     t0 = time.perf_counter()
-    n_chunks = -(-n_steps // chunk)
     sizes = [chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else [])
+    try:
+        return _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0)
+    except KeyboardInterrupt:
+        hist.wall_time = time.perf_counter() - t0
+        st = hist.last_state if hist.last_state is not None else state
+        err = RunFailed(f"interrupted (Ctrl-C) after step {int(st.step)} (t = {float(st.t):.6g} s); output kept up to "
+                        f"there", hist, st)
+        err.interrupted = True
+        raise err from None
+
+
+def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0):
+    n_chunks = len(sizes)
     k = 0
     tries = 0
+    hist.last_state = state
     while k < n_chunks:
-        run_chunk = make_chunk(solver.step, sizes[k])
-        new, diag = run_chunk(state, params)
+        new, diag = make_chunk(solver.step, sizes[k])(state, params)
         if bool(jnp.any(diag.overflow)):
             # redo the chunk from its start with a larger list; the capacity doubles each time it
             # is not enough (the chunk may crowd particles more than its start state shows)
@@ -147,10 +165,14 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
             hist.warnings.append(f"t = {float(new.t):.4g} s: no free-surface particle (the PPE has no Dirichlet row)")
         state = new
         hist.append(diag)
+        hist.last_state = state
         k += 1
         if snapshot_every and (k % snapshot_every == 0 or k == n_chunks):
             hist.snapshots.append(dict(t=float(state.t), x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p),
                                        p_wall=np.asarray(state.p_wall)))
+            if checkpoint is not None:
+                hist.wall_time = time.perf_counter() - t0
+                checkpoint(state, hist)
         if progress is not None:
             progress(state, diag, time.perf_counter() - t0)
     hist.wall_time = time.perf_counter() - t0

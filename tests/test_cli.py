@@ -140,7 +140,8 @@ def test_progress_line_rewrites_itself_on_a_terminal():
 def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, capsys):
     seen = {}
 
-    def failing_simulate(solver, state, params, n_steps, chunk=100, snapshot_every=1, progress=None, speed_limit=3.0):
+    def failing_simulate(solver, state, params, n_steps, chunk=100, snapshot_every=1, progress=None, speed_limit=3.0,
+                         checkpoint=None):
         seen["speed_limit"] = speed_limit
         hist = jisph.History()
         hist.snapshots.append(dict(t=0.01, x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p)))
@@ -194,3 +195,41 @@ def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys
 def test_run_without_a_scene_says_so(capsys):
     assert main(["run", "--set", "end_time=1", "--quiet"]) == 2
     assert "give one SCENE_OR_FILE" in capsys.readouterr().err
+
+
+RESUME = ["parameters.dx=0.04", "end_time=0.2", "output_interval=0.05", "sensor_interval=0.01"]
+
+
+def test_an_interrupted_run_resumes_to_the_result_of_an_uninterrupted_one(tmp_path, capsys):
+    """A 2-D dam break (the gate lifting) stopped by Ctrl-C after t = 0.1 s keeps its output and a
+    checkpoint; `jisph run --resume DIR` then ends where the uninterrupted run ends, bit for bit."""
+    whole = str(tmp_path / "whole")
+    assert main(["run", "lobovsky", "--set", *RESUME, "--out", whole, "--quiet"]) == 0
+    assert not os.path.exists(os.path.join(whole, driver.CHECKPOINT))  # removed on completion
+
+    spec = load_scene_file("lobovsky", RESUME)
+    cut = str(tmp_path / "cut")
+
+    def ctrl_c(state, diag, elapsed):
+        if float(state.t) > 0.1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(jisph.RunFailed) as err:
+        driver.run_spec(spec, cut, progress=ctrl_c)
+    assert err.value.interrupted and os.path.exists(os.path.join(cut, driver.CHECKPOINT))
+    part = read_run(cut)
+    assert part["metadata"]["status"] == "interrupted" and 0.1 < part["snapshots"][-1]["t"] < 0.2
+
+    assert main(["run", "--resume", cut, "--quiet"]) == 0
+    a, b = read_run(whole), read_run(cut)
+    assert [s["t"] for s in a["snapshots"]] == [s["t"] for s in b["snapshots"]]
+    for sa, sb in zip(a["snapshots"], b["snapshots"]):
+        np.testing.assert_array_equal(sa["x"], sb["x"])
+        np.testing.assert_array_equal(sa["p"], sb["p"])
+    np.testing.assert_array_equal(a["sensors"]["p"], b["sensors"]["p"])
+    assert a["metadata"]["steps"] == b["metadata"]["steps"] and b["metadata"]["status"] == "completed"
+    assert not os.path.exists(os.path.join(cut, driver.CHECKPOINT))
+    # nothing left to resume, and --resume takes no scene
+    assert main(["run", "--resume", cut, "--quiet"]) == 2
+    assert "no checkpoint.npz" in capsys.readouterr().err
+    assert main(["run", "lobovsky", "--resume", cut]) == 2
