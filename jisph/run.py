@@ -122,6 +122,23 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
         raise err from None
 
 
+def _first_non_finite(solver, state, params, n):
+    """Replays the ``n`` steps from ``state`` one at a time (one more compilation, on failure only)
+    and returns (indices of the fluid particles non-finite after the first bad step, their positions
+    before it); NaN spreads through the pressure solve to the whole chunk, the first step shows where
+    it began."""
+    run1 = make_chunk(solver.step, 1)
+    s = state
+    for _ in range(n):
+        new, _ = run1(s, params)
+        bad = ~(np.isfinite(np.asarray(new.x)).all(1) & np.isfinite(np.asarray(new.u)).all(1)
+                & np.isfinite(np.asarray(new.p)))
+        if bad.any():
+            return np.where(bad)[0], np.asarray(s.x)
+        s = new
+    return np.zeros(0, int), np.asarray(s.x)
+
+
 def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0):
     n_chunks = len(sizes)
     k = 0
@@ -142,8 +159,11 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
         if not bool(jnp.all(diag.finite)):
             bad = int(np.argmin(np.asarray(diag.finite)))
             hist.wall_time = time.perf_counter() - t0
+            which, before = _first_non_finite(solver, state, params, bad + 1)
+            named = ", ".join(f"{i} (last at {np.round(before[i], 4).tolist()})" for i in which[:5])
             raise RunFailed(
-                f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s); "
+                f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s): "
+                f"{len(which)} fluid particle(s) non-finite after that step, e.g. {named}; "
                 f"output kept up to t = {float(state.t):.6g} s", hist, state)
         if speed_limit is not None:
             u_max = speed_limit * float(solver.scene.velocity_scale)

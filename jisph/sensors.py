@@ -42,6 +42,36 @@ def face_points(position, normal, face: float, dim: int) -> np.ndarray:
     return position[None] + g1.ravel()[:, None] * t1[None] + g2.ravel()[:, None] * t2[None]
 
 
+def check_sensors(scene) -> None:
+    """Raises ValueError naming the first sensor of ``scene`` that is outside the domain, not on a
+    solid's surface (within dx/2, bodies at t = 0), or whose normal does not point from that surface
+    into the fluid (within 60 degrees of the surface normal)."""
+    lo, hi = (np.asarray(a, float) for a in scene.domain)
+    dx, dim = float(scene.dx), scene.dim
+    for s in scene.sensors:
+        x, n = np.asarray(s.position, float), np.asarray(s.normal, float)
+        where = f"sensor {s.name!r}"
+        if x.shape != (dim,) or n.shape != (dim,):
+            raise ValueError(f"{where}: position and normal need {dim} components each (got {x.tolist()}, {n.tolist()})")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(n)) and np.linalg.norm(n) > 0):
+            raise ValueError(f"{where}: position {x.tolist()} and normal {n.tolist()} must be finite, the normal nonzero")
+        if not s.face >= 0:
+            raise ValueError(f"{where}: face must be >= 0 (m), got {s.face}")
+        if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
+            raise ValueError(f"{where}: position {x.tolist()} is outside the domain {lo.tolist()} .. {hi.tolist()}")
+        dists = [b.shape.distance(x[None]) for b in scene.bodies]
+        k = int(np.argmin([abs(float(d[0][0])) for d in dists]))
+        d, n_s = float(dists[k][0][0]), np.asarray(dists[k][1][0], float)
+        if abs(d) > 0.5 * dx:
+            raise ValueError(f"{where}: position {x.tolist()} is {abs(d):.3g} m {'inside' if d < 0 else 'away from'} the "
+                             f"nearest solid surface ({scene.bodies[k].name!r}); a sensor sits on a wall, within dx/2 = "
+                             f"{0.5 * dx:.3g} m of it (for a point inside the fluid use jisph.sensors.probe_pressure)")
+        n = n / np.linalg.norm(n)
+        if np.linalg.norm(n_s) > 0 and float(np.dot(n, n_s / np.linalg.norm(n_s))) < 0.5:
+            raise ValueError(f"{where}: normal {n.round(3).tolist()} does not point from the wall of {scene.bodies[k].name!r} "
+                             f"into the fluid (the surface normal there is {(n_s / np.linalg.norm(n_s)).round(3).tolist()})")
+
+
 def make_sensors(sensors, dim: int):
     """Stack the sensors' sample points: returns (points (m, dim), owner (m,) sensor index, count)."""
     pts, owner = [], []

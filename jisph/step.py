@@ -47,7 +47,7 @@ from .geometry import WallParticles, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
 from .scene import Scene
-from .sensors import make_sensors, sensor_pressures
+from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
 
 
@@ -218,6 +218,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     beta = config.surface_density_ratio
     mvmrg = config.boundary == "mvmrg"
     corrected = config.marker_interpolation == "corrected"
+    check_sensors(scene)
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     sample_pts = jnp.asarray(sample_pts, dtype)
     predictor_effects = [e for e in scene.effects if e.accelerate is not None]

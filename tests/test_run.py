@@ -88,6 +88,22 @@ def test_a_run_gone_unstable_stops_with_step_time_and_particle_named():
     assert int(out.step) == 10
 
 
+def test_a_non_finite_run_stops_naming_step_and_particles_and_keeps_the_good_chunks():
+    """A position set to NaN after 20 good steps: the run stops in the next chunk, names its first bad
+    step and the particles, and keeps the 20-step state and its history."""
+    import pytest
+
+    scene = _small_tank()
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    st, _ = jisph.simulate(solver, solver.init(params), params, 20, chunk=10, snapshot_every=0)
+    st = st.replace(x=st.x.at[3].set(jnp.nan))
+    with pytest.raises(jisph.RunFailed, match=r"non-finite values at step 21 \(t = .*fluid particle\(s\) non-finite "
+                                              r"after that step, e.g. .*3 \(last at \[nan, nan\]\)") as e:
+        jisph.simulate(solver, st, params, 20, chunk=10)
+    assert int(e.value.state.step) == 20 and not e.value.interrupted
+
+
 def test_simulate_runs_exactly_the_steps_asked_for():
     """A run of 25 steps in chunks of 10 is 10 + 10 + 5 steps, not 30: a failure after the requested
     end (the 5 mm dam break was kicked at step 4059 of 4039) must not count against the run."""

@@ -1,5 +1,6 @@
 """Wall pressure sensors against known pressure fields, at and near a wall (jisph.sensors)."""
 import numpy as np
+import pytest
 import jax.numpy as jnp
 
 from jisph.kernels import get_kernel
@@ -96,3 +97,26 @@ def test_3d_face_points_lie_on_the_wall_plane():
     assert pts.shape == (25, 3)
     np.testing.assert_allclose(pts[:, 0], 1.61)
     np.testing.assert_allclose(pts.mean(0), (1.61, 0.015, 0.075), atol=1e-12)
+
+
+def test_a_sensor_off_the_walls_or_facing_the_solid_is_rejected_by_name():
+    """Before anything compiles: outside the domain, in the middle of the water, pointing into the
+    wall; a sensor on the wall facing the water is accepted (the shipped scenes' sensors too)."""
+    import dataclasses
+
+    import jisph
+    from jisph.scene import Sensor
+    from jisph.sensors import check_sensors
+
+    tank = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02)
+    check_sensors(tank)
+    for sc in (jisph.scenes.lobovsky_dam_break(dim=2, dx=0.02), jisph.scenes.obstacle_dam_break(obstacle="cylinder")):
+        check_sensors(sc)
+    bad = {"outside the domain": Sensor("far", (5.0, 0.1), (-1.0, 0.0)),
+           "away from the nearest solid surface": Sensor("mid", (0.2, 0.1), (-1.0, 0.0)),
+           "does not point from the wall": Sensor("backwards", (0.0, 0.1), (-1.0, 0.0)),
+           "components": Sensor("flat", (0.0,), (1.0,))}
+    for msg, s in bad.items():
+        with pytest.raises(ValueError, match=f"sensor '{s.name}'.*{msg}"):
+            jisph.make_solver(dataclasses.replace(tank, sensors=(s,)))
+    jisph.make_solver(dataclasses.replace(tank, sensors=(Sensor("left", (0.0, 0.1), (1.0, 0.0)),)))
