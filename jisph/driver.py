@@ -225,7 +225,7 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p), p_wall=np.asarray(state.p_wall),
         t=np.asarray(state.t), step=np.asarray(state.step), surface=np.asarray(state.surface),
         nbrs_idx=np.asarray(state.nbrs.idx), nbrs_reference=np.asarray(state.nbrs.reference_position),
-        nbrs_error=np.asarray(state.nbrs.error.code),
+        nbrs_overflow=np.asarray(state.nbrs.overflow),
     )
     for k in hist.diagnostics:
         arrays[f"diag_{k}"] = hist.array(k)
@@ -233,8 +233,7 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         for k, v in sn.items():
             arrays[f"snap{i}_{k}"] = np.asarray(v)
     info = dict(layout, n_snapshots=len(hist.snapshots), wall_time=hist.wall_time, reallocations=hist.reallocations,
-                warnings=hist.warnings, max_occupancy=int(state.nbrs.max_occupancy),
-                cell_list_capacity=state.nbrs.cell_list_capacity)
+                warnings=hist.warnings, cell_capacity=int(state.nbrs.cell_capacity))
     arrays["info"] = np.frombuffer(json.dumps(info).encode(), dtype=np.uint8)
     tmp = path + ".tmp.npz"
     np.savez(tmp, **arrays)
@@ -246,7 +245,6 @@ def load_checkpoint(path, solver, params):
     import json
 
     import jax.numpy as jnp
-    from jax_md.partition import PartitionError
 
     with np.load(path) as ck:
         d = {k: ck[k] for k in ck.files}
@@ -256,8 +254,7 @@ def load_checkpoint(path, solver, params):
         raise ValueError(f"{path}: the checkpoint has {d['x'].shape[0]} fluid particles, the scene file builds "
                          f"{state.x.shape[0]}: not a checkpoint of this run")
     nbrs = state.nbrs.set(idx=jnp.asarray(d["nbrs_idx"]), reference_position=jnp.asarray(d["nbrs_reference"]),
-                          error=PartitionError(jnp.asarray(d["nbrs_error"])), max_occupancy=info["max_occupancy"],
-                          cell_list_capacity=info["cell_list_capacity"])
+                          overflow=jnp.asarray(d["nbrs_overflow"]), cell_capacity=info["cell_capacity"])
     state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
                             p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
                             nbrs=nbrs, surface=jnp.asarray(d["surface"]))

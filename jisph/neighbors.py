@@ -1,57 +1,158 @@
-"""Fixed-capacity neighbour lists (jax-md cell lists with a skin).
+"""Fixed-capacity neighbour lists on a cell grid, with a skin.
 
 ``allocate`` runs outside jit (it sizes the buffers from the current positions); ``update`` runs inside
-the jitted step and rebuilds the list only when some point moved more than half the skin. If the
-capacity is exceeded, ``did_buffer_overflow`` becomes True; the run loop (``jisph.run``) then
-re-allocates outside jit and redoes the chunk, so no neighbour is ever silently dropped.
+the jitted step and rebuilds the list only when some point moved more than half the skin. If a
+capacity is exceeded (neighbours of a row, or points in a cell), ``did_buffer_overflow`` becomes True;
+the run loop (``jisph.run``) then re-allocates outside jit and redoes the chunk, so no neighbour is
+ever silently dropped.
 
-Positions are shifted by ``origin`` so that the cell grid covers ``[0, box)``; points outside it are still
-found (jax-md wraps cell indices and checks true distances), only less efficiently.
+Only the first ``n_rows`` points get rows (the fluid particles: wall particles need no list of their
+own); every point is a candidate neighbour. The build sorts the points by cell (cell size = cutoff +
+skin, so a row's neighbours lie in its 3^dim surrounding cells), reads each row's candidates from the
+sorted order, keeps those within cutoff + skin and packs them into ``capacity`` slots in a fixed order
+(cell by cell, by index within a cell), so a rebuild is deterministic. Points outside the grid are
+clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
+(which built rows for every point, walls included): a forced rebuild took 46 ms (2-D dam break, 9.6k
+points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition, space
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighborList:
+    """``idx`` (n_rows, capacity): neighbour indices into the points, padded with n_points;
+    ``reference_position``: the points at the last build; ``overflow``: a capacity was exceeded at
+    the last build; ``cell_capacity``: points a cell may hold (static)."""
+
+    idx: jnp.ndarray
+    reference_position: jnp.ndarray
+    overflow: jnp.ndarray
+    cell_capacity: int
+
+    @property
+    def did_buffer_overflow(self):
+        return self.overflow
+
+    @property
+    def max_occupancy(self) -> int:
+        return int(self.idx.shape[1])
+
+    def set(self, **kw) -> "NeighborList":
+        return dataclasses.replace(self, **kw)
+
+
+jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow"],
+                                 meta_fields=["cell_capacity"])
 
 
 class NeighborSearch(NamedTuple):
     """How to build and update the list; settled when the step is built."""
 
-    fn: partition.NeighborFn
-    origin: jnp.ndarray
+    lo: np.ndarray  # grid origin
+    cell: float  # cell size ((cutoff + skin) / reach)
+    shape: tuple  # cells per axis
+    reach: int  # a row's candidates lie within this many cells per axis
     cutoff: float
     skin: float
+    n_rows: int | None  # rows for the first n_rows points (None: all)
+    capacity_multiplier: float
 
-    def allocate(self, points, extra_capacity: int = 0):
-        return self.fn.allocate(jnp.asarray(points) - self.origin, extra_capacity=extra_capacity)
+    def _rows(self, n_points):
+        return n_points if self.n_rows is None else self.n_rows
 
-    def update(self, points, nbrs):
-        return self.fn.update(points - self.origin, nbrs)
+    def _candidates(self, points, cell_capacity):
+        """(row candidates (n_rows, M) point indices, their positions (n_rows, M, dim), their validity
+        (n_rows, M), cell overflow). Positions are read from the cell-sorted copy of the points, so each
+        cell's candidates are contiguous in memory."""
+        n, dim = points.shape
+        shape = jnp.asarray(self.shape, jnp.int32)
+        c = jnp.floor((points - jnp.asarray(self.lo, points.dtype)) / self.cell).astype(jnp.int32)
+        c = jnp.clip(c, 0, shape - 1)
+        strides = np.cumprod((1,) + tuple(self.shape[:0:-1]))[::-1].astype(np.int32)
+        lin = jnp.sum(c * jnp.asarray(strides), axis=1)
+        order = jnp.argsort(lin, stable=True).astype(jnp.int32)
+        n_cells = int(np.prod(self.shape))
+        counts = jax.ops.segment_sum(jnp.ones(n, jnp.int32), lin, num_segments=n_cells)
+        starts = jnp.cumsum(counts) - counts
+        cell_over = jnp.max(counts) > cell_capacity
+        m = self._rows(n)
+        k = self.reach
+        offs = np.stack(np.meshgrid(*([np.arange(-k, k + 1)] * dim), indexing="ij"), -1).reshape(-1, dim).astype(np.int32)
+        cn = c[:m, None, :] + jnp.asarray(offs)[None]  # (m, 3^dim, dim)
+        inside = jnp.all((cn >= 0) & (cn < shape), axis=-1)
+        lin_n = jnp.sum(jnp.clip(cn, 0, shape - 1) * jnp.asarray(strides), axis=-1)
+        st = starts[lin_n]
+        cnt = jnp.where(inside, counts[lin_n], 0)
+        slot = jnp.arange(cell_capacity, dtype=jnp.int32)
+        valid = slot[None, None, :] < jnp.minimum(cnt, cell_capacity)[..., None]
+        at = jnp.clip(st[..., None] + slot[None, None, :], 0, n - 1).reshape(m, -1)
+        return order[at], points[order][at], valid.reshape(m, -1), cell_over
+
+    def _build(self, points, capacity, cell_capacity):
+        n = points.shape[0]
+        m = self._rows(n)
+        cand, xc, valid, cell_over = self._candidates(points, cell_capacity)
+        d = xc - points[:m, None, :]
+        r2 = (self.cutoff + self.skin) ** 2
+        keep = valid & (jnp.sum(d * d, -1) < r2) & (cand != jnp.arange(m, dtype=jnp.int32)[:, None])
+        pos = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+        row_over = jnp.any(pos[:, -1] >= capacity)
+        target = jnp.where(keep & (pos < capacity), pos, capacity)
+        rows = jnp.broadcast_to(jnp.arange(m)[:, None], target.shape)
+        idx = jnp.full((m, capacity + 1), n, jnp.int32).at[rows, target].set(cand)[:, :capacity]
+        return NeighborList(idx, points, row_over | cell_over, cell_capacity)
+
+    def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
+        """A list sized for ``points`` (outside jit): capacities = the largest current counts times
+        ``capacity_multiplier``, plus ``extra_capacity`` neighbour slots."""
+        points = jnp.asarray(points)
+        n = points.shape[0]
+        c = np.clip(np.floor((np.asarray(points) - self.lo) / self.cell).astype(np.int64), 0, np.asarray(self.shape) - 1)
+        _, per_cell = np.unique(c, axis=0, return_counts=True)
+        cell_capacity = int(math.ceil(per_cell.max() * self.capacity_multiplier)) + 1 + extra_capacity // 4
+        cand, xc, valid, _ = self._candidates(points, cell_capacity)
+        m = self._rows(n)
+        d = xc - points[:m, None, :]
+        keep = valid & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2) & (cand != jnp.arange(m)[:, None])
+        most = int(jnp.max(jnp.sum(keep, axis=1))) if m else 0
+        capacity = max(1, int(math.ceil(most * self.capacity_multiplier)) + extra_capacity)
+        return jax.jit(self._build, static_argnums=(1, 2))(points, capacity, cell_capacity)
+
+    def update(self, points, nbrs: NeighborList) -> NeighborList:
+        """Inside jit: the same list if no point moved more than skin/2 since the last build, else a
+        rebuild with the same capacities."""
+        moved = jnp.max(jnp.sum((points - nbrs.reference_position) ** 2, -1)) > (0.5 * self.skin) ** 2
+        cap, cell_cap = nbrs.idx.shape[1], nbrs.cell_capacity
+        return jax.lax.cond(moved, lambda p: self._build(p, cap, cell_cap), lambda p: nbrs, points)
+
+    def rebuild(self, points, nbrs: NeighborList) -> NeighborList:
+        """Inside jit: always rebuild (same capacities); for benchmarks."""
+        return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity)
 
 
-def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3):
-    """Neighbour search for points inside the box [lo, hi] (metres) with interaction radius ``cutoff``.
+def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3,
+                         n_rows: int | None = None, reach: int | None = None) -> NeighborSearch:
+    """Neighbour search for points mostly inside the box [lo, hi] (metres) with interaction radius
+    ``cutoff``; rows for the first ``n_rows`` points (None: all).
 
     ``skin``: extra radius kept in the list; the list is rebuilt once a point has moved skin/2.
     """
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
-    margin = 2.0 * (cutoff + skin)
-    origin = lo - margin
-    box = (hi - lo) + 2.0 * margin
-    displacement, _ = space.free()
-    fn = partition.neighbor_list(
-        displacement,
-        jnp.asarray(box),
-        cutoff,
-        dr_threshold=skin,
-        capacity_multiplier=capacity_multiplier,
-        format=partition.Dense,
-    )
-    return NeighborSearch(fn, jnp.asarray(origin), float(cutoff), float(skin))
+    if reach is None:
+        reach = 2 if len(lo) == 3 else 1
+    cell = float(cutoff + skin) / reach
+    margin = float(cutoff + skin)
+    shape = tuple(int(v) for v in np.ceil((hi - lo + 2 * margin) / cell).astype(int) + 1)
+    return NeighborSearch(lo - margin, cell, shape, reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier))
 
 
 def brute_force_neighbors(points: np.ndarray, cutoff: float) -> list[set[int]]:

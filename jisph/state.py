@@ -46,7 +46,7 @@ class State:
 
     x, u: fluid positions (m) and velocities (m/s); p: fluid pressure (Pa, the last solution, used as
     the warm start); p_wall: the wall pressure from the markers (Pa) after the last step; t: time (s);
-    step: step count; nbrs: the jax-md neighbour list over [fluid, wall, marker] points.
+    step: step count; nbrs: the neighbour list (``jisph.neighbors``) of the fluid rows over [fluid, wall] points.
     """
 
     x: jnp.ndarray

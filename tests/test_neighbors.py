@@ -36,3 +36,22 @@ def test_overflow_is_flagged():
     crowded = pts.copy()
     crowded[:200] = 0.15 + 0.2 * (crowded[:200] - 0.15)  # squeeze half the points together
     assert bool(search.update(jnp.asarray(crowded), nbrs).did_buffer_overflow)
+
+
+def test_rows_for_the_first_points_only_and_points_outside_the_grid():
+    """Rows for the first n_rows points against all points (fluid rows, wall candidates), complete
+    against brute force, also for points that left the grid (clamped into its edge cells); the
+    rebuild is deterministic."""
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(0, 0.3, size=(500, 2))
+    pts[:5] += np.array([0.0, 0.8])  # spray far above the box
+    pts[5:8] = pts[:3] + 0.004  # next to them
+    cutoff, skin = 0.03, 0.005
+    search = make_neighbor_search([0, 0], [0.3, 0.3], cutoff, skin, n_rows=200)
+    nbrs = search.allocate(jnp.asarray(pts))
+    assert nbrs.idx.shape[0] == 200
+    ref = brute_force_neighbors(pts, cutoff)[:200]
+    got = _sets(nbrs.idx, len(pts))
+    assert all(r <= g for r, g in zip(ref, got)) and all(len(r) for r in ref[:3])
+    again = search.rebuild(jnp.asarray(pts), nbrs)
+    np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
