@@ -31,13 +31,14 @@ CASES = {
 }
 
 
-def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=False):
+def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=False, config_overrides=None,
+             params_overrides=None):
     scene = jisph.scenes.hydrostatic_tank(dx=dx, **scene_kw)
-    config = jisph.Config(boundary=boundary, h_over_dx_max=h_max)
-    params = jisph.default_params(scene, boundary=boundary)
+    config = jisph.Config(**{"boundary": boundary, "h_over_dx_max": h_max, **(config_overrides or {})})
+    params = jisph.default_params(scene, boundary=boundary, **(params_overrides or {}))
     solver = jisph.make_solver(scene, config, params)
     state = solver.init(params)
-    n_steps = int(math.ceil(t_end / solver.dt))
+    n_steps = int(math.ceil(t_end / solver.dt / chunk)) * chunk  # whole chunks: one compilation
     # compile once, outside the timing
     run_chunk = jisph.run.make_chunk(solver.step, chunk)
     run_chunk(state, params)[0].x.block_until_ready()

@@ -34,11 +34,11 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
         params_overrides=None):
     scene = jisph.scenes.lobovsky_dam_break(dim=dim, dx=dx, water_height=H, gate_speed=gate_speed)
     params = jisph.default_params(scene, **(params_overrides or {}))
-    config = jisph.Config(h_over_dx_max=1.4, **(config_overrides or {}))
+    config = jisph.Config(**{"h_over_dx_max": 1.4, **(config_overrides or {})})
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]
-    n = int(math.ceil(t_end_star * T / solver.dt))
     chunk = 100
+    n = int(math.ceil(t_end_star * T / solver.dt / chunk)) * chunk  # whole chunks: one compilation
     snap_every = max(1, int(round(0.1 * T / solver.dt / chunk)))  # a snapshot every ~0.1 t*
     print(f"{dim}-D H = {H} m dx = {dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"dt = {solver.dt:.3e} s, {n} steps", flush=True)
@@ -93,6 +93,35 @@ def gate_checks(scene, hist):
     return inside, dragged
 
 
+def sensor_metrics(names, t_star, p_star, exp, t_hi, t_window_end=7.0):
+    """Per sensor: first-impact arrival t*, first peak p*, impulse (traces.first_impact on the trace
+    smoothed over SMOOTH t*) and, where the experiment has the sensor, the same from the experiment
+    and the errors. For sensor 2 also the fraction of t* in [2.4, t_hi] inside the 2.5-97.5 % band,
+    that fraction counting the unreached part of [2.4, t_window_end] as outside, and the trace
+    distance: RMS of (jisph - experiment run), both smoothed, over t* in [2.4, t_hi]."""
+    out = {}
+    for k, name in enumerate(names):
+        ps = traces.smooth(t_star, p_star[:, k], SMOOTH)
+        ta, pk, imp = traces.first_impact(t_star, ps, THRESHOLD, WINDOW)
+        row = dict(arrival=ta, first_peak=pk, impulse=imp)
+        if exp is not None and name in exp:
+            e = exp[name]
+            pe = traces.smooth(e["t"], e["p"], SMOOTH)
+            ea, epk, eimp = traces.first_impact(e["t"], pe, THRESHOLD, WINDOW)
+            row.update(exp_arrival=ea, exp_first_peak=epk, exp_impulse=eimp, arrival_error=ta - ea,
+                       first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1)
+            sel = (t_star >= 2.4) & (t_star <= t_hi)
+            row["trace_rms"] = (float(np.sqrt(np.mean((ps[sel] - np.interp(t_star[sel], e["t"], pe)) ** 2)))
+                                if np.any(sel) else float("nan"))
+        if exp is not None and name == "sensor2":
+            b = exp["sensor2_band"]
+            row["band_fraction_2.4_7"] = traces.band_fraction(t_star, ps, b["t"], b["lo"], b["hi"], (2.4, t_hi))
+            # the same, counting the part of [2.4, 7] a failed run did not reach as outside the band
+            row["band_fraction_of_full_window"] = row["band_fraction_2.4_7"] * max(0.0, t_hi - 2.4) / (t_window_end - 2.4)
+        out[name] = row
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dx", type=float, default=0.005)
@@ -120,27 +149,14 @@ def main(argv=None):
     res["config"], res["params"] = overrides, p_over
     names = [s.name for s in scene.sensors]
     exp = None if a.paper3d else load_lobovsky(a.data)
-    for k, name in enumerate(names):
-        ps = traces.smooth(t_star, p_star[:, k], SMOOTH)
-        ta, pk, imp = traces.first_impact(t_star, ps, THRESHOLD, WINDOW)
-        row = dict(arrival=ta, first_peak=pk, impulse=imp)
-        if exp is not None and name in exp:
-            e = exp[name]
-            ea, epk, eimp = traces.first_impact(e["t"], traces.smooth(e["t"], e["p"], SMOOTH), THRESHOLD, WINDOW)
-            row.update(exp_arrival=ea, exp_first_peak=epk, exp_impulse=eimp, arrival_error=ta - ea,
-                       first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1)
-        if exp is not None and name == "sensor2":
-            b = exp["sensor2_band"]
-            t_hi = min(7.0, a.t_end, res["t_end_reached"])  # a failed run: up to where it got
-            row["band_fraction_2.4_7"] = traces.band_fraction(t_star, ps, b["t"], b["lo"], b["hi"], (2.4, t_hi))
-            # the same, counting the part of [2.4, 7] a failed run did not reach as outside the band
-            row["band_fraction_of_full_window"] = row["band_fraction_2.4_7"] * max(0.0, t_hi - 2.4) / (min(7.0, a.t_end) - 2.4)
-        res["sensors"][name] = row
-        print(f"{name}: arrival t* {ta:.3f}  first peak p* {pk:.3f}  impulse {imp:.4f}" +
+    res["sensors"] = sensor_metrics(names, t_star, p_star, exp, min(7.0, a.t_end, res["t_end_reached"]), min(7.0, a.t_end))
+    for name, row in res["sensors"].items():
+        print(f"{name}: arrival t* {row['arrival']:.3f}  first peak p* {row['first_peak']:.3f}  impulse {row['impulse']:.4f}" +
               (f"   experiment {row['exp_arrival']:.3f} / {row['exp_first_peak']:.3f} / {row['exp_impulse']:.4f}"
                f"   errors {row['arrival_error']:+.3f} t*, {100 * row['first_peak_error']:+.0f} %, {100 * row['impulse_error']:+.0f} %"
                if "exp_arrival" in row else "") +
-              (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7]" if "band_fraction_2.4_7" in row else ""))
+              (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7], trace RMS {row['trace_rms']:.3f} p*"
+               if "band_fraction_2.4_7" in row else ""))
     if res["failed"]:
         print(f"run failed at t* {res['t_end_reached']:.2f}; sensor-2 band fraction over the whole window "
               f"{100 * res['sensors'].get('sensor2', {}).get('band_fraction_of_full_window', float('nan')):.0f} %")

@@ -1,0 +1,221 @@
+"""Throughput of the step against particle count, and the step's floor, measured in one process.
+
+    python experiments/benchmark.py            # quick: 2-D dam break 3k-18k particles, 3-D tank 2 sizes
+    python experiments/benchmark.py --full     # 2-D up to ~200k particles, 3-D up to ~90k (long)
+
+For each case (the 2-D Lobovsky H = 300 mm dam break with its gate, and the 3-D still tank) and each
+dx it builds the solver, runs a warm-up chunk (compilation plus ``--warm`` steps), then times one
+chunk of ``--steps`` steps and reports: time per step, particle-steps per second (fluid + wall
+particles), pair interactions per second (fluid rows x neighbours inside the kernel support 2h),
+CG iterations per step, and the floor of one step, measured on the same state in the same process:
+one neighbour-list rebuild (forced, although the step rebuilds only when a point moved half the
+skin) plus k sparse mat-vecs of the pressure operator's shape (the fluid rows' neighbour table,
+gather-multiply-sum), k = the mean CG iterations of the timed chunk. The ratio step / floor says
+how much the step does beyond the unavoidable sweep-and-solve. The breakdown columns time the same
+chunk again with the solve cut to one CG iteration (``step_1cg``: everything but the solve's
+iterations) and, with ``--jacobi``, with the Jacobi preconditioner instead of multigrid
+(``step_jacobi``; its CG iterations are given too). For the dam break the simulated seconds per wall second and the projected
+wall time to t* = 7 follow from the time per step.
+
+Writes results/benchmark/{benchmark.csv, benchmark.md, benchmark.png}. Timings depend on the
+machine and on what else runs; the ratios in one run are the comparable numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jisph
+from jisph import operators as ops
+from jisph.run import make_chunk
+
+QUICK_2D = (0.01, 0.005, 0.0035)
+FULL_2D = (0.01, 0.005, 0.0035, 0.0025, 0.0015, 0.0011)
+QUICK_3D = (0.04, 0.02)
+FULL_3D = (0.04, 0.02, 0.0133, 0.01, 0.008)
+
+
+def _timed(fn, *args, repeat=3):
+    jax.block_until_ready(fn(*args))  # compile
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _warm_state(solver, params, n_warm):
+    state = solver.init(params)
+    run = make_chunk(solver.step, n_warm)
+    while True:
+        new, diag = run(state, params)
+        if not bool(np.any(np.asarray(diag.overflow))):
+            return jax.block_until_ready(new)
+        state = solver.reallocate(state, params, 16)
+
+
+def _time_chunk(solver, params, state, n_steps):
+    """Wall time per step of one compiled chunk from ``state`` (compiled first, best of 2) and its
+    mean CG iterations."""
+    run = make_chunk(solver.step, n_steps)
+    _, diag = jax.block_until_ready(run(state, params))
+    best = math.inf
+    for _ in range(2):
+        t0 = time.perf_counter()
+        _, diag = jax.block_until_ready(run(state, params))
+        best = min(best, time.perf_counter() - t0)
+    return best / n_steps, float(np.mean(np.asarray(diag.cg_iterations)))
+
+
+def floor_of_step(solver, params, state, k_iterations):
+    """(neighbour rebuild s, one mat-vec s, pairs in the kernel support) on this state."""
+    x_w, _, _ = solver.wall_state(state.t)
+    pts = jnp.concatenate([state.x, x_w.astype(state.x.dtype)])
+    nbrs = state.nbrs
+    search = solver.neighbor_search
+    rebuild = jax.jit(lambda p, nb: search.rebuild(p, nb).idx)  # the step rebuilds only after skin/2 of motion
+    t_nb = _timed(rebuild, pts, nbrs)
+
+    n_f = state.x.shape[0]
+    idx = nbrs.idx[:n_f]
+    idx_f = jnp.where(idx < n_f, idx, n_f)  # the pressure operator couples fluid rows
+    h = float(params.h_over_dx) * solver.scene.dx
+    r = jnp.linalg.norm(pts[:, None, :][:n_f] - ops.gather(pts, idx), axis=-1)
+    in_support = (idx < pts.shape[0]) & (r < 2.0 * h)
+    a = jnp.where(in_support & (idx < n_f), 1.0 / (1.0 + r), 0.0).astype(state.x.dtype)
+    diag = jnp.sum(a, axis=1) + 1.0
+    k = max(1, int(round(k_iterations)))
+
+    def k_matvecs(v):
+        def body(_, v):
+            w = diag * v - jnp.sum(a * ops.gather(v, idx_f), axis=1)
+            return w / jnp.max(jnp.abs(w))
+        return jax.lax.fori_loop(0, k, body, v)
+
+    t_k = _timed(jax.jit(k_matvecs), jnp.ones(n_f, state.x.dtype))
+    return t_nb, t_k, int(jnp.sum(in_support))
+
+
+def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
+    params = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, config, params)
+    t_build = time.perf_counter()
+    state = _warm_state(solver, params, n_warm)
+    t_build = time.perf_counter() - t_build
+    t_step, cg = _time_chunk(solver, params, state, n_steps)
+    t_nb, t_k, pairs = floor_of_step(solver, params, state, cg)
+    n_total = scene.n_fluid + len(solver.walls.x)
+    row = dict(case=scene.name, dim=scene.dim, dx=scene.dx, n_fluid=scene.n_fluid, n_total=n_total,
+               dt=solver.dt, warmup_s=t_build, step_ms=1e3 * t_step, cg_per_step=cg,
+               particle_steps_per_s=n_total / t_step, pairs=pairs, pair_interactions_per_s=pairs / t_step,
+               floor_ms=1e3 * (t_nb + t_k), neighbour_rebuild_ms=1e3 * t_nb, k_matvec_ms=1e3 * t_k,
+               step_over_floor=t_step / (t_nb + t_k))
+    if breakdown:
+        one, _ = _time_chunk(jisph.make_solver(scene, config.replace(cg_maxiter=1), params), params, state, n_steps)
+        row.update(step_1cg_ms=1e3 * one)
+    if jacobi:
+        jac, cg_j = _time_chunk(jisph.make_solver(scene, config.replace(preconditioner="jacobi"), params), params,
+                                state, n_steps)
+        row.update(step_jacobi_ms=1e3 * jac, cg_per_step_jacobi=cg_j)
+    if "time_scale" in scene.info and scene.name.startswith("lobovsky"):
+        row["sim_s_per_wall_s"] = solver.dt / t_step
+        T = scene.info["time_scale"]
+        row["projected_wall_s_to_tstar7"] = math.ceil(7 * T / solver.dt) * t_step
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--full", action="store_true", help="2-D up to ~200k particles, 3-D up to ~90k")
+    ap.add_argument("--warm", type=int, default=20, help="steps run before timing (after compilation)")
+    ap.add_argument("--steps", type=int, default=20, help="steps in the timed chunk")
+    ap.add_argument("--no-breakdown", action="store_true", help="skip the 1-CG-iteration timing")
+    ap.add_argument("--jacobi", action="store_true", help="also time the Jacobi preconditioner (slow at large N)")
+    ap.add_argument("--out", default="results/benchmark")
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    # the dam break as experiments/lobovsky.py runs it (neighbour cutoff for h/dx <= 1.4)
+    config = jisph.Config(h_over_dx_max=1.4)
+    rows = []
+    cases = [(lambda dx: jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), FULL_2D if a.full else QUICK_2D),
+             (lambda dx: jisph.scenes.hydrostatic_tank(dim=3, dx=dx, depth=0.2, width=0.4, breadth=0.2),
+              FULL_3D if a.full else QUICK_3D)]
+    for make, dxs in cases:
+        for dx in dxs:
+            row = bench(make(dx), config, a.warm, a.steps, breakdown=not a.no_breakdown, jacobi=a.jacobi)
+            rows.append(row)
+            print(f"{row['case']:>20s} {row['dim']}-D dx {dx * 1e3:5.2f} mm  N {row['n_total']:7d}  "
+                  f"step {row['step_ms']:8.1f} ms  CG {row['cg_per_step']:5.1f}  "
+                  f"{row['particle_steps_per_s']:.3g} particle-steps/s  {row['pair_interactions_per_s']:.3g} pairs/s  "
+                  f"floor {row['floor_ms']:7.1f} ms (rebuild {row['neighbour_rebuild_ms']:.1f} + {row['cg_per_step']:.0f} mat-vecs "
+                  f"{row['k_matvec_ms']:.1f})  step/floor {row['step_over_floor']:.2f}"
+                  + (f"  1-CG step {row['step_1cg_ms']:.1f} ms" if "step_1cg_ms" in row else "")
+                  + (f", Jacobi {row['step_jacobi_ms']:.1f} ms ({row['cg_per_step_jacobi']:.0f} it)" if "step_jacobi_ms" in row else "")
+                  + (f"  {row['sim_s_per_wall_s']:.2e} sim s / wall s, t* = 7 in {row['projected_wall_s_to_tstar7']:.0f} s"
+                     if "sim_s_per_wall_s" in row else ""), flush=True)
+    keys = list(dict.fromkeys(list(rows[0]) + [k for r in rows for k in r]))
+    with open(os.path.join(a.out, "benchmark.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    show = ["case", "dim", "dx", "n_total", "step_ms", "cg_per_step", "particle_steps_per_s", "pair_interactions_per_s",
+            "floor_ms", "step_over_floor", "step_1cg_ms", "step_jacobi_ms", "cg_per_step_jacobi", "sim_s_per_wall_s"]
+    with open(os.path.join(a.out, "benchmark.md"), "w") as f:
+        f.write("| " + " | ".join(show) + " |\n|" + "---|" * len(show) + "\n")
+        for r in rows:
+            f.write("| " + " | ".join(_fmt(r.get(k, "")) for k in show) + " |\n")
+    slopes = plot(rows, os.path.join(a.out, "benchmark.png"))
+    for case, s in slopes.items():
+        print(f"{case}: time per step grows as N^{s:.2f} (least squares over the sizes run)")
+    print(f"wrote {a.out}/benchmark.csv, benchmark.md, benchmark.png")
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    slopes = {}
+    for case in dict.fromkeys(r["case"] for r in rows):
+        rs = [r for r in rows if r["case"] == case]
+        n = np.array([r["n_total"] for r in rs], float)
+        t = np.array([r["step_ms"] for r in rs])
+        a1.loglog(n, t, "o-", label=f"{case} step")
+        a1.loglog(n, [r["floor_ms"] for r in rs], "x--", label=f"{case} floor")
+        a2.semilogx(n, [r["cg_per_step"] for r in rs], "o-", label=case)
+        if len(n) > 1:
+            slopes[case] = float(np.polyfit(np.log(n), np.log(t), 1)[0])
+    n_all = np.array([r["n_total"] for r in rows], float)
+    ref = np.array([n_all.min(), n_all.max()])
+    t0 = min(r["step_ms"] for r in rows if r["n_total"] == n_all.min())
+    a1.loglog(ref, t0 * ref / ref[0], "k:", lw=0.8, label="linear in N")
+    a1.set_xlabel("particles (fluid + wall)")
+    a1.set_ylabel("ms per step")
+    a1.legend(fontsize=7)
+    a2.set_xlabel("particles (fluid + wall)")
+    a2.set_ylabel("CG iterations per step")
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return slopes
+
+
+if __name__ == "__main__":
+    main()
