@@ -106,8 +106,8 @@ class Config:
             raise ValueError(f"Config.sweep_relaxation must be in (0, 1], got {self.sweep_relaxation}")
         if not (self.cg_tol > 0 and self.cg_maxiter >= 1):
             raise ValueError("Config.cg_tol must be > 0 and Config.cg_maxiter >= 1")
-        if not (0.0 < self.cfl <= 1.0):
-            raise ValueError(f"Config.cfl must be in (0, 1], got {self.cfl}")
+        if not (0.0 < self.cfl <= 0.5):
+            raise ValueError(f"Config.cfl must be in (0, 0.5] (the stability limit of the time step), got {self.cfl}")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"Config.dt must be positive, got {self.dt}")
         if not self.skin > 0:

@@ -90,6 +90,7 @@ def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: i
     return out, jax.tree_util.tree_map(lambda a: a.reshape((n_steps,) + a.shape[2:]), diag)
 
 
+COURANT_LIMIT = 1.0  # a run fails once a particle moves more than this many smoothing lengths in one step
 SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this multiple of the scene's velocity scale
 
 
@@ -101,7 +102,8 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
 
     ``speed_limit``: a particle faster than ``speed_limit * scene.velocity_scale`` (e.g. 3 x 2.5 sqrt(gH)
     in the dam break) means the run has gone unstable even if every value is still finite; the run
-    stops with ``RunFailed`` naming the step, the time and the particle. None disables the check.
+    stops with ``RunFailed`` naming the step, the time and the particle. None disables the check. A
+    Courant number |u|max dt / h above ``COURANT_LIMIT`` (1) stops the run too, whatever speed_limit.
     ``checkpoint(state, history)`` is called after each snapshot (``jisph.driver`` saves the run there,
     for ``jisph run --resume``). Ctrl-C (KeyboardInterrupt) between or inside chunks ends the run with
     ``RunFailed`` (``interrupted`` True) carrying the history and state of the last finished chunk.
@@ -165,6 +167,14 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
                 f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s): "
                 f"{len(which)} fluid particle(s) non-finite after that step, e.g. {named}; "
                 f"output kept up to t = {float(state.t):.6g} s", hist, state)
+        courant = np.asarray(diag.max_speed) * solver.dt / (float(params.h_over_dx) * float(solver.scene.dx))
+        if courant.max() > COURANT_LIMIT:
+            bad = int(np.argmax(courant > COURANT_LIMIT))
+            hist.wall_time = time.perf_counter() - t0
+            raise RunFailed(
+                f"Courant number {courant[bad]:.3g} = |u|max dt / h above {COURANT_LIMIT:g} at step {int(state.step) + bad + 1} "
+                f"(t = {float(diag.t[bad]):.6g} s, |u|max {float(diag.max_speed[bad]):.3g} m/s, dt {solver.dt:.4g} s): "
+                f"particles cross a smoothing length per step; output kept up to t = {float(state.t):.6g} s", hist, state)
         if speed_limit is not None:
             u_max = speed_limit * float(solver.scene.velocity_scale)
             ms = np.asarray(diag.max_speed)

@@ -33,6 +33,8 @@ P_w = 0 (and c = 0 under mvmrg).
 """
 from __future__ import annotations
 
+import warnings
+
 import math
 from typing import Callable, NamedTuple
 
@@ -46,6 +48,9 @@ from .config import Config, H_OVER_DX_RANGE, time_step
 from .geometry import WallParticles, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
+
+H_OVER_DX_STABLE = 1.5  # measured (experiments/stability.py): larger h/dx let the still tank drift
+CFL_LIMIT = 0.5  # the largest Courant number a given Config.dt may imply (Config.cfl is at most this too)
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
@@ -178,8 +183,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     params = params or default_params(scene, boundary=config.boundary)
     h0 = float(params.h_over_dx) * dx
     lo_h, hi_h = H_OVER_DX_RANGE[0], config.h_over_dx_max
-    if not (lo_h <= float(params.h_over_dx) <= hi_h):
+    if not (lo_h * (1 - 1e-6) <= float(params.h_over_dx) <= hi_h * (1 + 1e-6)):  # float32 1.6 reads 1.6000000238
         raise ValueError(f"h_over_dx = {float(params.h_over_dx)} outside the supported range [{lo_h}, {hi_h}] (Config.h_over_dx_max)")
+    if float(params.h_over_dx) > H_OVER_DX_STABLE * (1 + 1e-6):
+        warnings.warn(f"h_over_dx = {float(params.h_over_dx):.3g} is above {H_OVER_DX_STABLE}, the largest value that kept "
+                      f"the 2-D still tank still for 2 s (h/dx 1.6 and 2.0 drifted to 0.7 m/s; docs/results.md, stability)",
+                      stacklevel=2)
 
     # ---- static geometry -------------------------------------------------------------------------
     layers = config.wall_layers()
@@ -194,6 +203,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     visc = scene.effect("laminar_viscosity")
     nu0 = float(visc.defaults["nu"]) if visc is not None else 0.0
     dt = float(config.dt) if config.dt is not None else time_step(h0, scene.velocity_scale, config.cfl, nu0, g_mag)
+    dt_max = time_step(h0, scene.velocity_scale, CFL_LIMIT, nu0, g_mag)
+    if dt > dt_max * (1 + 1e-9):
+        raise ValueError(
+            f"time step {dt:.4g} s (Config.dt) exceeds the stability limit {dt_max:.4g} s: min of {CFL_LIMIT} h/U "
+            f"(h = {h0:.4g} m, U = {scene.velocity_scale:.4g} m/s, the scene's velocity scale), 0.125 h^2/nu and "
+            f"0.25 sqrt(h/g); leave Config.dt unset for the default (Config.cfl = {config.cfl})")
 
     cutoff = kernel.support * config.h_over_dx_max * dx
     skin = config.skin * dx

@@ -78,8 +78,9 @@ def test_a_run_gone_unstable_stops_with_step_time_and_particle_named():
     solver = jisph.make_solver(scene, jisph.Config())
     params = jisph.default_params(scene)
     st = solver.init(params)
-    # one particle kicked to 20 m/s, ten times the scene's velocity scale sqrt(2 g H)
-    st = st.replace(u=st.u.at[5].set(jnp.asarray([0.0, 20.0])))
+    # one particle kicked to 6 m/s, four times the scene's velocity scale sqrt(2 g H) = 1.53 m/s
+    # (Courant number 0.78: below the Courant guard)
+    st = st.replace(u=st.u.at[5].set(jnp.asarray([0.0, 6.0])))
     with pytest.raises(jisph.RunFailed, match=r"unstable: speed .* at step \d+ \(t = .*fluid particle \d+") as e:
         jisph.simulate(solver, st, params, 40, chunk=10)
     assert len(e.value.history.snapshots) == 0 and int(e.value.state.step) == 0  # kept up to the last good chunk
@@ -102,6 +103,24 @@ def test_a_non_finite_run_stops_naming_step_and_particles_and_keeps_the_good_chu
                                               r"after that step, e.g. .*3 \(last at \[nan, nan\]\)") as e:
         jisph.simulate(solver, st, params, 20, chunk=10)
     assert int(e.value.state.step) == 20 and not e.value.interrupted
+
+
+def test_a_time_step_above_the_limit_is_rejected_and_a_courant_number_above_one_stops_the_run():
+    import pytest
+
+    scene = _small_tank()
+    dt = jisph.make_solver(scene, jisph.Config(cfl=0.5)).dt  # at the limit: accepted
+    with pytest.raises(ValueError, match=r"time step .* exceeds the stability limit"):
+        jisph.make_solver(scene, jisph.Config(dt=1.5 * dt))
+    with pytest.raises(ValueError, match=r"Config.cfl must be in \(0, 0.5\]"):
+        jisph.Config(cfl=0.8)
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    st = solver.init(params)
+    h = 1.3 * scene.dx
+    st = st.replace(u=st.u.at[5].set(jnp.asarray([0.0, 1.5 * h / solver.dt])))  # 1.5 h per step
+    with pytest.raises(jisph.RunFailed, match=r"Courant number .* above 1 at step 1 "):
+        jisph.simulate(solver, st, params, 10, chunk=10, speed_limit=None)
 
 
 def test_simulate_runs_exactly_the_steps_asked_for():

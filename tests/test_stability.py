@@ -1,0 +1,52 @@
+"""Coarse hard cases (the full suite: experiments/stability.py): an isolated particle falls freely and
+the splash stays bounded; the smallest and largest stable h/dx keep a still tank still; above it a
+warning."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import jisph
+
+G = 9.81
+
+
+def test_an_isolated_particle_falls_freely_and_lands_without_a_kick():
+    base = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.1, width=0.2)
+    top = float(base.fluid_x[:, 1].max())
+    x = np.concatenate([base.fluid_x, [[0.1, top + 0.1]]])
+    sc = dataclasses.replace(base, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=np.append(base.fluid_p, 0.0),
+                             domain=(base.domain[0], base.domain[1] + np.array([0.0, 0.1])))
+    solver = jisph.make_solver(sc)
+    params = jisph.default_params(sc)
+    n = int(0.3 / solver.dt)
+    state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=5, snapshot_every=1)
+    t_near = math.sqrt(2 * (0.1 - 2 * sc.dx) / G)  # it is 2 dx above the water
+    for s in hist.snapshots:
+        if s["t"] < t_near:  # free fall: no force from the water or the walls
+            assert abs(s["x"][-1, 1] - (top + 0.1 - 0.5 * G * s["t"] ** 2)) < 1e-3 * sc.dx
+    # after it has landed the largest speed stays below the impact speed sqrt(2 g 0.1)
+    late = hist.array("t") > t_near + 0.05
+    assert hist.array("max_speed")[late].max() < math.sqrt(2 * G * 0.1)
+    assert np.all(hist.array("finite"))
+
+
+@pytest.mark.parametrize("h_over_dx, h_max", [(1.0, 1.6), (1.5, 1.6)])
+def test_the_smallest_and_largest_stable_h_keep_a_tank_still(h_over_dx, h_max):
+    """h/dx 1.0 and 1.5, the ends of the range that keeps a still tank still (h/dx 1.6 and 2.0 drift
+    to 0.7 m/s within 2 s: experiments/stability.py)."""
+    sc = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.2, width=0.4)
+    params = jisph.default_params(sc, h_over_dx=h_over_dx)
+    solver = jisph.make_solver(sc, jisph.Config(h_over_dx_max=h_max), params)
+    state, hist = jisph.simulate(solver, solver.init(params), params, int(0.6 / solver.dt), chunk=50, snapshot_every=0)
+    H = sc.info["depth"]
+    assert hist.array("max_speed")[-20:].max() < 0.05 * math.sqrt(G * H)
+    bottom = hist.array("sensors")[-20:, 0].mean() / (sc.rho0 * G * H)
+    assert abs(bottom - 1) < 0.05
+
+
+def test_h_above_the_stable_range_warns():
+    sc = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
+    with pytest.warns(UserWarning, match="above 1.5"):
+        jisph.make_solver(sc, jisph.Config(), jisph.default_params(sc, h_over_dx=1.6))
