@@ -90,7 +90,7 @@ def run_point(case, point, full):
                 s2_impulse_err=s2["impulse_error"], s4_arrival_err=s4["arrival_error"],
                 s4_peak_err=s4["first_peak_error"], s4_impulse_err=s4["impulse_error"],
                 s2_band_fraction=s2["band_fraction_2.4_7"], t_star_reached=res["t_end_reached"],
-                wall_s=res["wall_s"], steps=res["steps"], mean_cg=res["mean_cg"], n_fluid=res["n_fluid"],
+                wall_s=res["run_s"], compile_s=res["compile_s"], steps=res["steps"], mean_cg=res["mean_cg"], n_fluid=res["n_fluid"],
                 failed=bool(res["failed"]) or not math.isfinite(s2["trace_rms"]))
 
 

@@ -43,7 +43,10 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
     print(f"{dim}-D H = {H} m dx = {dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"dt = {solver.dt:.3e} s, {n} steps", flush=True)
 
+    stamps = []  # elapsed time after each chunk: the first includes the compilation
+
     def progress(st, diag, el):
+        stamps.append(el)
         if verbose and int(st.step) % (chunk * 10) == 0:
             print(f"  t* = {float(st.t) / T:.2f}  {int(st.step)} steps  {el:.0f} s  "
                   f"CG {float(np.mean(np.asarray(diag.cg_iterations))):.0f} it/step", flush=True)
@@ -59,6 +62,9 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
         np.savez(os.path.join(out, "failed_state.npz"), x=np.asarray(state.x), u=np.asarray(state.u),
                  p=np.asarray(state.p), t=float(state.t))
     wall = time.perf_counter() - t0
+    # compilation: the first chunk's time less a typical chunk's
+    per_chunk = float(np.median(np.diff(stamps))) if len(stamps) > 2 else 0.0
+    compile_s = max(0.0, stamps[0] - per_chunk) if stamps else 0.0
     t_star = hist.array("t") / T
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
     tank = scene.shapes[:1]
@@ -67,7 +73,7 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
     deepest = -min(0.0, min(float(c.min()) for c in clear))  # m behind the tank's wall surface
     gate_inside, gate_dragged = gate_checks(scene, hist)
     res = dict(dim=dim, dx=dx, H=H, failed=failed, t_end_reached=float(state.t) / T, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
-               wall_s=wall, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
+               wall_s=wall, compile_s=compile_s, run_s=wall - compile_s, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
                inside_tank=inside, deepest_in_tank_mm=1000 * deepest, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
                median_cg=float(np.median(hist.array("cg_iterations"))), sensors={})
