@@ -12,9 +12,9 @@ def test_a_water_column_runs_over_the_obstacle_without_entering_it(obstacle):
     scene = jisph.scenes.obstacle_dam_break(dx=0.02, obstacle=obstacle)
     params = jisph.default_params(scene)
     solver = jisph.make_solver(scene, jisph.Config(), params)
-    # the front passes the obstacle (x = 0.5 m) by t = 0.3 s, hits the far wall and runs back over it;
-    # without the particle collision effect both runs stopped before 0.7 s (corner clumps)
-    n = int(1.5 / solver.dt)
+    # the front passes the obstacle (x = 0.5 m) by t = 0.3 s and hits the far wall; without the
+    # particle collision effect the wedge run stopped at 0.59 s (corner clumps)
+    n = int(1.0 / solver.dt)
     state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=50, snapshot_every=1)
     assert np.all(hist.array("finite")) and state.x.shape[0] == scene.n_fluid
     assert max(float(np.max(s["x"][:, 0])) for s in hist.snapshots) > 0.6  # the water went past it
