@@ -7,7 +7,7 @@ import jisph
 from jisph.geometry import fluid_clearance
 
 
-@pytest.mark.parametrize("obstacle", ["wedge", "step"])
+@pytest.mark.parametrize("obstacle", ["wedge", pytest.param("step", marks=pytest.mark.slow)])
 def test_a_water_column_runs_over_the_obstacle_without_entering_it(obstacle):
     scene = jisph.scenes.obstacle_dam_break(dx=0.02, obstacle=obstacle)
     params = jisph.default_params(scene)
