@@ -18,6 +18,7 @@ points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -56,7 +57,7 @@ jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_po
 class NeighborSearch(NamedTuple):
     """How to build and update the list; settled when the step is built."""
 
-    lo: np.ndarray  # grid origin
+    lo: tuple  # grid origin (floats: the search is hashable, a static argument of the jitted build)
     cell: float  # cell size ((cutoff + skin) / reach)
     shape: tuple  # cells per axis
     reach: int  # a row's candidates lie within this many cells per axis
@@ -118,13 +119,9 @@ class NeighborSearch(NamedTuple):
         c = np.clip(np.floor((np.asarray(points) - self.lo) / self.cell).astype(np.int64), 0, np.asarray(self.shape) - 1)
         _, per_cell = np.unique(c, axis=0, return_counts=True)
         cell_capacity = int(math.ceil(per_cell.max() * self.capacity_multiplier)) + 1 + extra_capacity // 4
-        cand, xc, valid, _ = self._candidates(points, cell_capacity)
-        m = self._rows(n)
-        d = xc - points[:m, None, :]
-        keep = valid & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2) & (cand != jnp.arange(m)[:, None])
-        most = int(jnp.max(jnp.sum(keep, axis=1))) if m else 0
+        most = int(_most_neighbours(self, points, cell_capacity)) if self._rows(n) else 0
         capacity = max(1, int(math.ceil(most * self.capacity_multiplier)) + extra_capacity)
-        return jax.jit(self._build, static_argnums=(1, 2))(points, capacity, cell_capacity)
+        return _build(self, points, capacity, cell_capacity)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: the same list if no point moved more than skin/2 since the last build, else a
@@ -152,7 +149,23 @@ def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier
     cell = float(cutoff + skin) / reach
     margin = float(cutoff + skin)
     shape = tuple(int(v) for v in np.ceil((hi - lo + 2 * margin) / cell).astype(int) + 1)
-    return NeighborSearch(lo - margin, cell, shape, reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier))
+    return NeighborSearch(tuple(float(v) for v in lo - margin), cell, shape, reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _most_neighbours(search: NeighborSearch, points, cell_capacity):
+    """The most candidates within cutoff + skin of any row (sizes the list in ``allocate``); jitted
+    once per search and shapes (run op by op it took ~5 s of every solver's set-up)."""
+    m = search._rows(points.shape[0])
+    cand, xc, valid, _ = search._candidates(points, cell_capacity)
+    d = xc - points[:m, None, :]
+    keep = valid & (jnp.sum(d * d, -1) < (search.cutoff + search.skin) ** 2) & (cand != jnp.arange(m)[:, None])
+    return jnp.max(jnp.sum(keep, axis=1))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2, 3))
+def _build(search: NeighborSearch, points, capacity, cell_capacity):
+    return search._build(points, capacity, cell_capacity)
 
 
 def brute_force_neighbors(points: np.ndarray, cutoff: float) -> list[set[int]]:
