@@ -1,6 +1,7 @@
 """A coarse 2-D Lobovský dam break (H = 300 mm, dx = 20 mm) with the gate lifted at 4.53 m/s."""
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -71,7 +72,7 @@ def test_wall_guard_moves_a_particle_out_of_the_floor_but_not_one_beside_a_conve
         x = st.x.at[0].set(jnp.asarray([0.3, -0.25 * dx]))  # inside the floor
         x = x.at[1].set(jnp.asarray([0.6 - 0.3 * dx, gate_top + 0.3 * dx]))  # beside the gate's top corner
         st = solver.reallocate(st.replace(x=x), params, extra_capacity=8)
-        new, diag = solver.step(st, params)
+        new, diag = jax.jit(solver.step)(st, params)  # jitted: the eager step took ~30 s
         moved[guard] = np.asarray(new.x)
         if guard:
             assert int(diag.wall_corrections) >= 1
@@ -95,7 +96,7 @@ def test_wall_guard_reaches_a_surface_beyond_the_first_layer_cell():
     st = solver.init(params)
     x = st.x.at[0].set(jnp.asarray([1.61 + 0.15 * dx, 0.1]))
     st = solver.reallocate(st.replace(x=x, u=st.u.at[0].set(jnp.asarray([1.0, 0.0]))), params, extra_capacity=8)
-    new, diag = solver.step(st, params)
+    new, diag = jax.jit(solver.step)(st, params)  # jitted: the eager step took ~30 s
     assert int(diag.wall_corrections) >= 1
     assert float(new.x[0, 0]) <= 1.61 + 1e-6
     assert float(new.u[0, 0]) <= 1e-6  # the approach velocity is gone

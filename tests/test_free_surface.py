@@ -1,4 +1,5 @@
 """Free-surface detection: which fluid rows get the Dirichlet pressure."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -20,7 +21,7 @@ def test_a_tight_clump_of_spray_is_on_the_free_surface():
     x = st.x.at[ids].set(clump)
     u = st.u.at[ids].set(jnp.asarray([[0.2, 0.0], [-0.2, 0.0], [0.0, -0.2], [0.0, 0.2]]))  # converging
     st = solver.reallocate(st.replace(x=x, u=u), params, extra_capacity=8)
-    new, diag = solver.step(st, params)
+    new, diag = jax.jit(solver.step)(st, params)  # jitted: the eager step took ~30 s
     assert bool(jnp.all(new.surface[ids]))
     assert float(jnp.max(jnp.abs(new.p[ids]))) < scene.rho0 * 9.81 * dx  # atmospheric (half-layer value)
     du = np.asarray(new.u[ids] - u[ids])

@@ -58,9 +58,8 @@ def test_checkpointed_chunks_give_the_same_loss_and_gradient(x64):
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
     plain, chunked = _loss_fn(scene, 12, kick=0.05), _loss_fn(scene, 12, chunk=4, kick=0.05)
     h, m = jnp.asarray(1.3), jnp.asarray(1.0)
-    np.testing.assert_allclose(float(plain(h, m)), float(chunked(h, m)), rtol=1e-12)
-    g1 = jax.grad(plain, argnums=(0, 1))(h, m)
-    g2 = jax.grad(chunked, argnums=(0, 1))(h, m)
+    (v1, g1), (v2, g2) = (jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(h, m) for f in (plain, chunked))
+    np.testing.assert_allclose(float(v1), float(v2), rtol=1e-12)
     np.testing.assert_allclose(np.array(g1), np.array(g2), rtol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         jisph.rollout(lambda s, p: (s, None), None, None, 10, chunk=3)
