@@ -282,6 +282,30 @@ def wall_particles(shapes: Sequence[Shape], dx: float, layers: int, lo, hi, grid
     return WallParticles(xw, -best_phi[keep], best_n[keep], best_b[keep].astype(np.int32), vol)
 
 
+def thin_solid_spots(shapes: Sequence[Shape], walls: WallParticles, dx: float, needed: float, domain,
+                     samples: int = 16):
+    """Where a solid is thinner than ``needed`` (m) behind its surface: the first-layer wall particles
+    (depth <= dx) whose surface point, moved ``needed`` into the solid along -n, comes out into fluid
+    region inside ``domain`` (lo, hi): fluid on the other side lies within the kernel support there.
+    Returns (wall particle indices, local thickness (m): where the march along -n leaves the solid)."""
+    first = np.nonzero(walls.depth <= dx * (1 + 1e-9))[0]
+    if len(first) == 0:
+        return first, np.zeros(0)
+    n = walls.normal[first]
+    s = walls.x[first] + walls.depth[first, None] * n
+    q = s - needed * n
+    lo, hi = (np.asarray(v, float) for v in domain)
+    in_domain = np.all((q >= lo - 1e-9) & (q <= hi + 1e-9), axis=1)
+    thin = in_domain & (fluid_clearance(shapes, q) > 1e-9)
+    ids = first[thin]
+    if len(ids) == 0:
+        return ids, np.zeros(0)
+    t = np.linspace(0.0, needed, samples + 1)[1:]
+    pts = s[thin][:, None, :] - t[None, :, None] * n[thin][:, None, :]
+    out = fluid_clearance(shapes, pts.reshape(-1, pts.shape[-1])).reshape(len(ids), samples) > 1e-9
+    return ids, t[np.argmax(out, axis=1)]
+
+
 def _in_solid(shapes, pts):
     inside = np.zeros(len(pts), bool)
     for s in shapes:

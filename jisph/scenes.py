@@ -184,7 +184,8 @@ def obstacle_dam_break(
     that runs over a solid on the floor at x = 0.5 m: ``"step"`` (block 0.1 m x 0.06 m: convex top
     corners, concave foot corners), ``"wedge"`` (triangle 0.16 m wide, 0.08 m tall: a sharp convex
     apex, concave feet), ``"cylinder"`` (disc of radius 0.05 m resting on the floor: concave cusps) or
-    ``"plate"`` (a thin vertical plate, 20 mm x 0.12 m: two convex corners close together).
+    ``"plate"`` (a thin vertical plate, 30 mm x 0.12 m: two convex corners close together; it needs
+    dx <= 11 mm at h_over_dx_max 1.6, so the kernel support does not reach through it).
     2-D; the walls need not conform to the grid. Sensor "obstacle" on the obstacle's upstream face."""
     if dim != 2:
         raise ValueError("obstacle_dam_break: 2-D only (dim = 2)")
@@ -203,7 +204,7 @@ def obstacle_dam_break(
         solid = Box((0.45, -4 * dx), (0.55, 0.06))
         probe = ((0.45, 0.03), (-1.0, 0.0))
     elif obstacle == "plate":
-        solid = Box((0.5, -4 * dx), (0.52, 0.12))
+        solid = Box((0.5, -4 * dx), (0.53, 0.12))
         probe = ((0.5, 0.06), (-1.0, 0.0))
     elif obstacle == "wedge":
         solid = Polygon(((0.42, -4 * dx), (0.58, -4 * dx), (0.58, 0.0), (0.5, 0.08), (0.42, 0.0)))

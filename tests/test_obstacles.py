@@ -29,3 +29,45 @@ def test_obstacle_scene_rejects_bad_input():
         jisph.scenes.obstacle_dam_break(dim=3)
     with pytest.raises(ValueError, match="must fit"):
         jisph.scenes.obstacle_dam_break(water_height=0.6)
+
+
+def test_a_solid_thinner_than_the_kernel_support_is_rejected_before_compiling():
+    """The 30 mm plate at dx = 20 mm: a wall needs (2 x 1.6 - 0.5) dx = 54 mm of solid behind its surface
+    (Config.h_over_dx_max 1.6), so the fluid on both sides would see each other through it."""
+    with pytest.raises(ValueError, match=r"body 'plate' is thinner than the 54\.0 mm .* too few wall layers.*dx <= 0\.01"):
+        jisph.make_solver(jisph.scenes.obstacle_dam_break(obstacle="plate", dx=0.02))
+    with pytest.raises(ValueError, match="body 'plate'"):  # a wider support needs a thicker plate still
+        jisph.make_solver(jisph.scenes.obstacle_dam_break(obstacle="plate", dx=0.01), jisph.Config(h_over_dx_max=2.0))
+    jisph.make_solver(jisph.scenes.obstacle_dam_break(obstacle="plate", dx=0.01))  # 30 mm >= 27 mm: accepted
+
+
+def test_thin_spots_of_a_slab_and_a_thin_fin_on_a_block():
+    import dataclasses
+    import warnings
+
+    from jisph.geometry import Box, Polygon, thin_solid_spots, wall_particles
+
+    dx = 0.01
+    base = jisph.scenes.obstacle_dam_break(dx=dx, obstacle="step")
+    tank = base.bodies[0]
+    # a free-standing slab 25 mm thick: thin everywhere for a 30 mm requirement, 25 mm measured
+    slab = Box((0.5, -0.04), (0.525, 0.1))
+    walls = wall_particles([tank.shape, slab], dx, 4, np.array([-0.06, -0.06]), np.array([0.86, 0.56]))
+    ids, th = thin_solid_spots([tank.shape, slab], walls, dx, 0.03, base.domain)
+    on_slab = walls.body[ids] == 1
+    assert on_slab.sum() >= 10 and not np.any(walls.body[ids] == 0)  # the tank is never thin
+    np.testing.assert_allclose(th[on_slab], 0.025, atol=0.03 / 16 + 1e-9)
+    # a thick block with a 15 mm fin on top: the fin is a small part of the body's surface -> a warning
+    fin = Polygon(((0.4, -0.04), (0.6, -0.04), (0.6, 0.06), (0.5075, 0.06), (0.5075, 0.1), (0.4925, 0.1),
+                   (0.4925, 0.06), (0.4, 0.06)))
+    scene = dataclasses.replace(base, bodies=(tank, jisph.Body(fin, "finned_block")), sensors=())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        jisph.make_solver(scene)
+    msgs = [str(w.message) for w in caught if "finned_block" in str(w.message)]
+    assert len(msgs) == 1 and "thin feature" in msgs[0]
+    # a solid narrower than the grid spacing may hold no wall particle at all: rejected by name
+    sliver = Box((0.5 - 0.004, 0.0), (0.5 + 0.004, 0.1))
+    scene = dataclasses.replace(base, bodies=(tank, jisph.Body(sliver, "sliver")), sensors=())
+    with pytest.raises(ValueError, match="body 'sliver' holds no wall particle"):
+        jisph.make_solver(scene)
