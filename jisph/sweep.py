@@ -17,7 +17,7 @@ Several hosts: call ``jax.distributed.initialize()`` first on each; ``jax.device
 hosts' devices and the same mesh spans them.
 
 CPU test: ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (set before jax is imported) gives
-two CPU devices; tests/test_sweep.py (marked slow: ``python -m pytest -m slow``) checks the sharded
+two CPU devices; tests/test_sweep.py (in the default test run) checks the sharded
 sweep against unbatched runs.
 """
 from __future__ import annotations

@@ -5,8 +5,6 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
-
 SCRIPT = textwrap.dedent("""
     import jax, numpy as np, jisph
     from jisph.sweep import sweep, unstack
@@ -17,8 +15,9 @@ SCRIPT = textwrap.dedent("""
     states, diags = sweep(solver, sets, 30)
     assert states.x.shape[0] == 3 and diags.max_speed.shape == (3, 30)
     print("sharding", states.x.sharding)
+    run = jax.jit(lambda st, prm: jisph.rollout(solver.step, st, prm, 30))  # one compilation for the three
     for k, prm in enumerate(sets):
-        ref, dref = jisph.rollout(solver.step, solver.init(prm, extra_capacity=16), prm, 30)
+        ref, dref = run(solver.init(prm, extra_capacity=16), prm)
         np.testing.assert_allclose(np.asarray(states.x[k]), np.asarray(ref.x), rtol=0, atol=1e-6)
         np.testing.assert_allclose(np.asarray(states.p[k]), np.asarray(ref.p), rtol=1e-4, atol=1e-2)
         np.testing.assert_allclose(np.asarray(diags.sensors[k]), np.asarray(dref.sensors), rtol=1e-4, atol=1e-2)
@@ -28,7 +27,6 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.slow  # a subprocess with four compilations; the default CI run went past its 15 min
 def test_sharded_sweep_matches_unbatched_runs():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=600)
