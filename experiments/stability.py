@@ -5,7 +5,8 @@
     python experiments/stability.py --cases tank2d splash
 
 Every case is checked at each output (a snapshot every chunk): no NaN/Inf; no fluid particle inside a
-solid (exact signed distance to every body at its position at that time); none outside the domain;
+solid (exact signed distance to every body at its position at that time); none escaped (outside the
+domain by more than dx, sideways or below; above the open top is not escape: spray falls back in);
 the largest speed against 3 sqrt(2 g H); the 99th percentile of the fluid pressure against
 P_LIMIT rho g H (H the water depth or column height); the run not stopped by a guard. Extra,
 per case: the still tanks' drift (largest speed over the last 20 %) and bottom-pressure error; the
@@ -67,7 +68,9 @@ def run_case(name, scene, config, t_end, params=None, chunk=25):
     for sn in hist.snapshots:
         k, d = inside_solids(scene, sn["x"], sn["t"])
         worst_in, deepest = max(worst_in, k), max(deepest, d)
-        escaped = max(escaped, int(np.sum(np.any((sn["x"] < lo - scene.dx) | (sn["x"] > hi + scene.dx), axis=1))))
+        out = (sn["x"] < lo - scene.dx) | (sn["x"] > hi + scene.dx)
+        out[:, 1] = sn["x"][:, 1] < lo[1] - scene.dx  # the top is open: spray above it falls back in
+        escaped = max(escaped, int(np.sum(np.any(out, axis=1))))
         p99 = max(p99, float(np.percentile(sn["p"], 99)) / (scene.rho0 * G * H))
     speeds = hist.array("max_speed")
     u_bound = 3 * math.sqrt(2 * G * H)
@@ -112,7 +115,8 @@ def case_dam_h600(full):
 
 
 def case_obstacle(kind, full):
-    sc = jisph.scenes.obstacle_dam_break(dx=0.01 if full else 0.02, obstacle=kind)
+    coarse = 0.01 if kind == "plate" else 0.02  # the 30 mm plate needs dx <= 11 mm (make_solver rejects thinner)
+    sc = jisph.scenes.obstacle_dam_break(dx=0.5 * coarse if full else coarse, obstacle=kind)
     row, *_ = run_case(f"obstacle_{kind}", sc, jisph.Config(), 2.0, chunk=50)
     return row
 
