@@ -402,14 +402,17 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         ui_rel = u[:, None, :] - uw_pair
         # a wall receding from the fluid (the bottom of a lifting gate, U_w.n_w < 0) holds back
         # approaching fluid only and does not suck fluid after it (two-sided, the gate threw spray
-        # 0.2 m high); nor does any wall pull a free-surface row (atmospheric pressure: spray leaving
-        # a wall, a jet over a curved wall whose pairs ahead approach and behind recede; two-sided,
-        # the jet off the cylinder gained 3 m/s in a step and stopped the run at 0.94 s). For interior
-        # rows at walls at rest or moving along themselves the term stays two-sided, which steadies
-        # the still tanks (one-sided everywhere, the sloped tank reached 1.5 m/s)
+        # 0.2 m high); nor does any wall pull a fast free-surface row (spray or a jet, faster than
+        # sqrt(g dx) relative to the wall: over a curved wall its pairs ahead approach and behind
+        # recede, a net tangential kick; two-sided, the jet off the cylinder gained 3 m/s in a step
+        # and stopped the run at 0.94 s). Slow surface rows and interior rows keep the two-sided term,
+        # which steadies the still tanks (one-sided at every surface row, the incompatible tank's
+        # corners moved at 0.41 m/s instead of 0.02; one-sided everywhere, the sloped tank 1.5 m/s)
         u_n = jnp.sum(ui_rel * n_pair, -1)
         receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
-        u_n = jnp.where(receding | surface[:, None], jnp.minimum(u_n, 0.0), u_n)
+        fast = jnp.sum(ui_rel**2, -1) > g_mag * dx  # |u_i - U_w| > sqrt(g dx): Froude number on dx above 1
+        one_sided = receding | (surface[:, None] & fast)
+        u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
         no_pen = (rho0 / dt) * u_n * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
         p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)

@@ -1,5 +1,5 @@
 """Coarse 2-D flows over concave and convex solids (jisph.scenes.obstacle_dam_break, dx = 20 mm):
-no fluid particle inside any solid at any snapshot, none lost, all finite."""
+no fluid particle inside any solid at any snapshot, none lost, all finite, no kicks; thin solids refused."""
 import numpy as np
 import pytest
 
@@ -7,7 +7,7 @@ import jisph
 from jisph.geometry import fluid_clearance
 
 
-@pytest.mark.parametrize("obstacle", ["wedge", pytest.param("step", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("obstacle", ["wedge", "cylinder", pytest.param("step", marks=pytest.mark.slow)])
 def test_a_water_column_runs_over_the_obstacle_without_entering_it(obstacle):
     scene = jisph.scenes.obstacle_dam_break(dx=0.02, obstacle=obstacle)
     params = jisph.default_params(scene)
@@ -18,6 +18,9 @@ def test_a_water_column_runs_over_the_obstacle_without_entering_it(obstacle):
     state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=50, snapshot_every=1)
     assert np.all(hist.array("finite")) and state.x.shape[0] == scene.n_fluid
     assert max(float(np.max(s["x"][:, 0])) for s in hist.snapshots) > 0.6  # the water went past it
+    # no kicks: the largest speed stays below 3 sqrt(2 g H) (the cylinder's jet, pulled by the wall term
+    # of receding pairs, went to 13 m/s at 0.94 s before that term became one-sided for fast spray)
+    assert float(np.max(hist.array("max_speed"))) < 3 * np.sqrt(2 * 9.81 * 0.2)
     for snap in hist.snapshots:  # exact signed distance to the tank and the obstacle
         assert np.min(fluid_clearance(scene.shapes, snap["x"])) > -1e-6
 
