@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from jisph import driver, io
+from jisph.geometry import body_clearance, inside_count
 from jisph.plotting import plot_run
 from jisph.run import RunFailed
 from jisph.scenefile import load_scene_file
@@ -29,13 +30,6 @@ from jisph.scenefile import load_scene_file
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def clearance(scene, solver, t, x):
-    """Signed distance of each fluid particle to the nearest solid, moving gates at time t."""
-    out = np.full(len(x), np.inf)
-    for b in scene.bodies:
-        off = np.zeros(scene.dim) if b.motion is None else np.asarray(b.motion(t)[0])
-        out = np.minimum(out, b.shape.distance(x - off[None])[0])
-    return out
 
 
 def main():
@@ -60,12 +54,13 @@ def main():
     solver, _ = build(spec)
     scene = spec.scene
     n_f = scene.n_fluid
-    worst, counts, finite = 0.0, [], True
+    worst, n_inside, counts, finite = 0.0, 0, [], True
     for snap in run["snapshots"]:
         x = snap["x"][snap["kind"] == 0] if "kind" in snap else snap["x"][:n_f]
         counts.append(len(x))
         finite &= bool(np.all(np.isfinite(x)))
-        worst = min(worst, float(np.min(clearance(scene, solver, snap["t"], x))))
+        k, deep = inside_count(body_clearance(scene.bodies, x, snap["t"]))
+        n_inside, worst = max(n_inside, k), max(worst, deep)
     written, _ = plot_run(run_dir)
     last = run["snapshots"][-1]
     kind = last.get("kind")
@@ -85,7 +80,7 @@ def main():
         bunny_cmp = dict(n=int(ok.sum()), median_rel_error=float(np.median(rel)), p90_abs_rel_error=float(np.percentile(np.abs(rel), 90)))
     res = dict(status=status, n_fluid=n_f, n_wall=int(len(solver.walls.x)), n_bunny_wall=int(np.sum(solver.walls.body == 1)),
                dx=scene.dx, dt=solver.dt, steps=int(round(run["snapshots"][-1]["t"] / solver.dt)), wall_time_s=wall,
-               t_end=float(run["snapshots"][-1]["t"]), deepest_inside_solid_m=-worst, count_conserved=all(c == n_f for c in counts),
+               t_end=float(run["snapshots"][-1]["t"]), inside_solid=n_inside, deepest_inside_solid_m=worst, count_conserved=all(c == n_f for c in counts),
                finite=finite, at_rest=rest, bunny_pressure=bunny_cmp, pngs=written, mesh_repairs=scene.info.get("mesh_repairs"))
     print(json.dumps(res, indent=1))
     with open(os.path.join(a.out, "summary.json"), "w") as f:

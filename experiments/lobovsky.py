@@ -22,7 +22,7 @@ import numpy as np
 
 import jisph
 from jisph import traces
-from jisph.geometry import fluid_clearance
+from jisph.geometry import fluid_clearance, inside_count
 from jisph.reference import load_lobovsky
 
 THRESHOLD = 0.1  # p* that counts as the arrival of the first impact
@@ -68,9 +68,9 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
     t_star = hist.array("t") / T
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
     tank = scene.shapes[:1]
-    clear = [fluid_clearance(tank, s["x"]) for s in hist.snapshots]
-    inside = max(int(np.sum(c < 0)) for c in clear)
-    deepest = -min(0.0, min(float(c.min()) for c in clear))  # m behind the tank's wall surface
+    counts = [inside_count(fluid_clearance(tank, s["x"])) for s in hist.snapshots]
+    inside = max(k for k, _ in counts)
+    deepest = max(d for _, d in counts)  # m behind the tank's wall surface
     gate_inside, gate_dragged = gate_checks(scene, hist)
     res = dict(dim=dim, dx=dx, H=H, failed=failed, t_end_reached=float(state.t) / T, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
                wall_s=wall, compile_s=compile_s, run_s=wall - compile_s, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
@@ -93,7 +93,7 @@ def gate_checks(scene, hist):
         off, vel, _ = (np.asarray(a) for a in body.motion(s["t"]))
         x = s["x"] - off[None]  # in the gate's frame
         phi, _ = body.shape.distance(x)
-        inside = max(inside, int(np.sum(phi < 0)))
+        inside = max(inside, inside_count(phi)[0])
         if vel[1] > 0:
             dragged = max(dragged, int(np.sum((phi < 2 * dx) & (s["x"][:, 1] > H + dx))))
     return inside, dragged

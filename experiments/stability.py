@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 import jisph
-from jisph.geometry import fluid_clearance
+from jisph.geometry import body_clearance, fluid_clearance, inside_count
 
 G = 9.81
 P_LIMIT = 5.0  # p99 / (rho g H) allowed away from the instants of impact
@@ -40,15 +40,8 @@ def _height(scene):
 
 
 def inside_solids(scene, x, t):
-    """Fluid particles inside any body at time t (bodies moved by their motion)."""
-    worst, count = 0.0, 0
-    inside = np.zeros(len(x), bool)
-    for b in scene.bodies:
-        off = np.zeros(scene.dim) if b.motion is None else np.asarray(b.motion(t)[0], float)
-        phi = np.asarray(b.shape.distance(x - off[None])[0])
-        inside |= phi < -1e-6
-        worst = min(worst, float(phi.min()))
-    return int(inside.sum()), -worst
+    """(fluid particles inside any body at time t, deepest in m): bodies moved by their motion."""
+    return inside_count(body_clearance(scene.bodies, x, t))
 
 
 def run_case(name, scene, config, t_end, params=None, chunk=25):

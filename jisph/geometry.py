@@ -356,3 +356,28 @@ def fluid_clearance(shapes: Sequence[Shape], points) -> np.ndarray:
     for s in shapes:
         out = np.minimum(out, s.distance(pts)[0])
     return out
+
+
+# A particle counts as inside a solid when it lies more than this behind the surface: the wall guard
+# puts a particle exactly on the surface, and in float32 a coordinate of 1.61 m rounds to 1.6100000143,
+# 1.4e-8 m behind a wall at 1.61 (no physical penetration).
+INSIDE_TOLERANCE = 1e-6  # m
+
+
+def body_clearance(bodies, points, t: float = 0.0) -> np.ndarray:
+    """Signed distance of each point to the nearest of ``bodies`` (``jisph.scene.Body``), each moved by
+    its motion to time ``t`` (negative: inside that solid)."""
+    pts = np.asarray(points, float)
+    out = np.full(len(pts), np.inf)
+    for b in bodies:
+        off = np.zeros(pts.shape[-1]) if b.motion is None else np.asarray(b.motion(t)[0], float)
+        out = np.minimum(out, b.shape.distance(pts - off[None])[0])
+    return out
+
+
+def inside_count(clearance) -> tuple[int, float]:
+    """(particles inside a solid, deepest of them in m) from signed distances (``body_clearance``),
+    with ``INSIDE_TOLERANCE``."""
+    c = np.asarray(clearance, float)
+    inside = c < -INSIDE_TOLERANCE
+    return int(inside.sum()), float(-c[inside].min()) if inside.any() else 0.0

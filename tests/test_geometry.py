@@ -55,3 +55,19 @@ def test_open_top_of_a_polygon_container_is_not_solid():
     phi, _ = poly.distance(np.array([[0.01, 0.35], [0.45, 0.32], [-0.01, 0.1], [0.2, -0.01]]))
     assert phi[0] > 0 and phi[1] > 0  # above the opening
     assert phi[2] < 0 and phi[3] < 0  # beside and below the walls
+
+
+def test_inside_count_moves_bodies_and_ignores_float32_rounding_on_a_surface():
+    from jisph.geometry import Box, body_clearance, inside_count
+    from jisph.scene import Body
+    from jisph.scenes import gate_lift
+
+    tank = Body(Tank((0.0, 0.0), (1.61, 0.6), thickness=0.0), "tank")
+    gate = Body(Box((0.6, 0.0), (0.62, 0.4)), "gate", gate_lift(1.0, 0.5, 2))
+    # on the right wall as the wall guard leaves it, in float32 (1.6100000143 m); 2 mm behind it; in
+    # the gate at rest; in water where the gate was at t = 0 (lifted 0.3 m by t = 0.3 s)
+    x = np.array([[np.float32(1.61), 0.1], [1.612, 0.1], [0.61, 0.2], [0.61, 0.05]])
+    k, deepest = inside_count(body_clearance([tank, gate], x, 0.0))
+    assert k == 3 and abs(deepest - 0.01) < 1e-9
+    k, deepest = inside_count(body_clearance([tank, gate], x, 0.3))
+    assert k == 1 and abs(deepest - 0.002) < 1e-9
