@@ -22,7 +22,7 @@ import numpy as np
 
 import jisph
 from jisph import traces
-from jisph.geometry import fluid_clearance, inside_count
+from jisph.geometry import body_clearance, inside_count, over_the_walls
 from jisph.reference import load_lobovsky
 
 THRESHOLD = 0.1  # p* that counts as the arrival of the first impact
@@ -67,14 +67,15 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
     compile_s = max(0.0, stamps[0] - per_chunk) if stamps else 0.0
     t_star = hist.array("t") / T
     p_star = hist.array("sensors") / (scene.rho0 * 9.81 * H)
-    tank = scene.shapes[:1]
-    counts = [inside_count(fluid_clearance(tank, s["x"])) for s in hist.snapshots]
+    tank = scene.bodies[:1]
+    counts = [inside_count(body_clearance(tank, s["x"])) for s in hist.snapshots]
+    over = max(over_the_walls(tank, s["x"]) for s in hist.snapshots)  # spray thrown over a wall's top
     inside = max(k for k, _ in counts)
     deepest = max(d for _, d in counts)  # m behind the tank's wall surface
     gate_inside, gate_dragged = gate_checks(scene, hist)
     res = dict(dim=dim, dx=dx, H=H, failed=failed, t_end_reached=float(state.t) / T, n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), steps=len(t_star),
                wall_s=wall, compile_s=compile_s, run_s=wall - compile_s, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
-               inside_tank=inside, deepest_in_tank_mm=1000 * deepest, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
+               inside_tank=inside, deepest_in_tank_mm=1000 * deepest, over_the_walls=over, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
                median_cg=float(np.median(hist.array("cg_iterations"))), sensors={})
     return scene, solver, state, hist, t_star, p_star, res
@@ -166,7 +167,7 @@ def main(argv=None):
     if res["failed"]:
         print(f"run failed at t* {res['t_end_reached']:.2f}; sensor-2 band fraction over the whole window "
               f"{100 * res['sensors'].get('sensor2', {}).get('band_fraction_of_full_window', float('nan')):.0f} %")
-    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']} (deepest {res['deepest_in_tank_mm']:.2f} mm), inside the gate "
+    print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']} (deepest {res['deepest_in_tank_mm']:.2f} mm), thrown over the walls' top {res['over_the_walls']}, inside the gate "
           f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
           f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step")

@@ -5,8 +5,9 @@
     python experiments/stability.py --cases tank2d splash
 
 Every case is checked at each output (a snapshot every chunk): no NaN/Inf; no fluid particle inside a
-solid (exact signed distance to every body at its position at that time); none escaped (outside the
-domain by more than dx, sideways or below; above the open top is not escape: spray falls back in);
+solid (exact signed distance to every body at its position at that time; a tank's walls end at its
+top, spray over them is counted apart as over_walls); none escaped (outside the domain by more than dx,
+sideways or below; above the open top is not escape: spray falls back in);
 the largest speed against 3 sqrt(2 g H); the 99th percentile of the fluid pressure against
 P_LIMIT rho g H (H the water depth or column height); the run not stopped by a guard. Extra,
 per case: the still tanks' drift (largest speed over the last 20 %) and bottom-pressure error; the
@@ -29,7 +30,7 @@ import jax
 import numpy as np
 
 import jisph
-from jisph.geometry import body_clearance, fluid_clearance, inside_count
+from jisph.geometry import body_clearance, inside_count, over_the_walls
 
 G = 9.81
 P_LIMIT = 5.0  # p99 / (rho g H) allowed away from the instants of impact
@@ -57,19 +58,20 @@ def run_case(name, scene, config, t_end, params=None, chunk=25):
     wall = time.perf_counter() - t0
     H = _height(scene)
     lo, hi = (np.asarray(a, float) for a in scene.domain)
-    worst_in, deepest, escaped, p99 = 0, 0.0, 0, 0.0
+    worst_in, deepest, escaped, over, p99 = 0, 0.0, 0, 0, 0.0
     for sn in hist.snapshots:
         k, d = inside_solids(scene, sn["x"], sn["t"])
         worst_in, deepest = max(worst_in, k), max(deepest, d)
         out = (sn["x"] < lo - scene.dx) | (sn["x"] > hi + scene.dx)
         out[:, 1] = sn["x"][:, 1] < lo[1] - scene.dx  # the top is open: spray above it falls back in
         escaped = max(escaped, int(np.sum(np.any(out, axis=1))))
+        over = max(over, over_the_walls(scene.bodies, sn["x"]))  # reported, not a failure
         p99 = max(p99, float(np.percentile(sn["p"], 99)) / (scene.rho0 * G * H))
     speeds = hist.array("max_speed")
     u_bound = 3 * math.sqrt(2 * G * H)
     row = dict(case=name, n_fluid=scene.n_fluid, dx=scene.dx, steps=int(len(speeds)), t_reached=float(state.t),
                wall_s=wall, finite=bool(np.all(hist.array("finite"))) if len(speeds) else True,
-               inside_solid=worst_in, deepest_mm=1e3 * deepest, escaped=escaped,
+               inside_solid=worst_in, deepest_mm=1e3 * deepest, escaped=escaped, over_walls=over,
                max_speed=float(speeds.max()) if len(speeds) else 0.0, speed_bound=u_bound, p99_over_rho_g_H=p99,
                stopped=failed)
     row["passed"] = bool(row["finite"] and worst_in == 0 and escaped == 0 and row["max_speed"] <= u_bound
@@ -184,7 +186,7 @@ CASES = {
 }
 
 COLUMNS = ["case", "passed", "n_fluid", "dx", "steps", "wall_s", "t_reached", "finite", "inside_solid", "deepest_mm",
-           "escaped", "max_speed", "speed_bound", "p99_over_rho_g_H", "drift_speed_last20pct", "bottom_err",
+           "escaped", "over_walls", "max_speed", "speed_bound", "p99_over_rho_g_H", "drift_speed_last20pct", "bottom_err",
            "free_fall_err_mm", "max_dp_over_rho_g_H", "t_star_reached", "stopped"]
 
 

@@ -366,13 +366,31 @@ INSIDE_TOLERANCE = 1e-6  # m
 
 def body_clearance(bodies, points, t: float = 0.0) -> np.ndarray:
     """Signed distance of each point to the nearest of ``bodies`` (``jisph.scene.Body``), each moved by
-    its motion to time ``t`` (negative: inside that solid)."""
+    its motion to time ``t`` (negative: inside that solid). A ``Tank``'s walls end at its top
+    ``hi[1]``: spray thrown over a wall is above it, not inside it (``Tank.distance`` extends the walls
+    upward, which is what building wall particles and filling water need)."""
     pts = np.asarray(points, float)
     out = np.full(len(pts), np.inf)
     for b in bodies:
         off = np.zeros(pts.shape[-1]) if b.motion is None else np.asarray(b.motion(t)[0], float)
-        out = np.minimum(out, b.shape.distance(pts - off[None])[0])
+        q = pts - off[None]
+        phi = b.shape.distance(q)[0]
+        if isinstance(b.shape, Tank):
+            phi = np.where(q[:, 1] > b.shape.hi[1], np.inf, phi)
+        out = np.minimum(out, phi)
     return out
+
+
+def over_the_walls(bodies, points) -> int:
+    """Points above a ``Tank``'s top and outside its walls' span (thrown over a wall)."""
+    pts = np.asarray(points, float)
+    over = np.zeros(len(pts), bool)
+    for b in bodies:
+        if isinstance(b.shape, Tank):
+            lo, hi = np.asarray(b.shape.lo, float), np.asarray(b.shape.hi, float)
+            beside = np.delete((pts < lo) | (pts > hi), 1, axis=-1)  # outside the span in x (and z)
+            over |= (pts[:, 1] > hi[1]) & np.any(beside, axis=-1)
+    return int(over.sum())
 
 
 def inside_count(clearance) -> tuple[int, float]:

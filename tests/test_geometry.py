@@ -71,3 +71,13 @@ def test_inside_count_moves_bodies_and_ignores_float32_rounding_on_a_surface():
     assert k == 3 and abs(deepest - 0.01) < 1e-9
     k, deepest = inside_count(body_clearance([tank, gate], x, 0.3))
     assert k == 1 and abs(deepest - 0.002) < 1e-9
+
+
+def test_spray_over_a_tank_wall_is_above_it_not_inside_it():
+    from jisph.geometry import body_clearance, inside_count, over_the_walls
+    from jisph.scene import Body
+
+    tank = Body(Tank((0.0, 0.0), (1.61, 0.6), thickness=0.0), "tank")
+    x = np.array([[1.617, 1.24], [1.617, 0.5], [0.8, 1.0], [-0.01, 0.7]])
+    assert inside_count(body_clearance([tank], x))[0] == 1  # only the point beside the wall, below its top
+    assert over_the_walls([tank], x) == 2
