@@ -27,6 +27,11 @@ class Config:
     preconditioner: of the CG pressure solve, ``"multigrid"`` (aggregation W-cycle on background cells,
         ``jisph.multigrid``) or ``"jacobi"``.
     mvmrg_sweeps: deferred-correction sweeps per step (each one CG solve); sweep_relaxation: omega.
+    mvmrg_lagged: the step's first solve already takes the deferred correction from the markers of the
+        last step's pressure; with ``mvmrg_sweeps=0`` one CG solve per step (2-D Lobovsky dx 5 mm:
+        129 -> 103 ms per step, still tanks unchanged), but NOT stable with strong viscosity at the
+        walls (a shear flow in a 20 mm tank with nu = 1e-2 m^2/s grew from 0.02 to 0.08 m/s in 20
+        steps): an option, not the default (docs/method.md).
     cg_tol, cg_maxiter: relative residual target and iteration cap of each pressure solve.
     surface_density_ratio, surface_div_r: a fluid particle is on the free surface when both
         rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
@@ -62,6 +67,7 @@ class Config:
     wall_velocity: str = "no_slip"
     marker_interpolation: str = "corrected"
     mvmrg_sweeps: int = 1
+    mvmrg_lagged: bool = False
     sweep_relaxation: float = 1.0
     cg_tol: float = 1e-5
     preconditioner: str = "multigrid"

@@ -9,7 +9,7 @@ function to be jitted or scanned. The step reads like METHOD.md:
 2. density, free-surface detection (density ratio AND div r);
 3. predictor u* = u + dt * (sum of the scene's effect accelerations);
 4. pressure Poisson equation, source (rho0/dt) div u* + alpha rho0 (1 - rho/rho_lattice) / dt^2 with
-   alpha = (dt / tau)^2, solved by Jacobi-PCG with warm start; walls by ``mvmrg`` or
+   alpha = (dt / tau)^2, solved by CG (multigrid or Jacobi preconditioner) with warm start; walls by ``mvmrg`` or
    ``pseudo_neumann`` (below);
 5. corrector u = u* - dt grad p / rho0 with the renormalised gradient;
 6. positions x += dt (u_old + u_new) / 2, then the effects' position corrections (particle shifting).
@@ -21,9 +21,10 @@ receding wall only its approaching part).
 
 * ``mvmrg``: p_w^(i) = p_i + H_iw + N_iw + c_iw. With c = 0 this is the per-pair elimination of the
   Neumann condition dp/dn = rho0 (g - a).n: p_w cancels from the matrix, which stays the symmetric
-  fluid-fluid operator (CG). ``mvmrg_sweeps`` deferred-correction sweeps then set
-  c_iw = P_w - p_i - H_iw, P_w the marker value on the surface (X_w + s d_w n_w, s = marker_scale),
-  and re-solve; the fixed point is the fully coupled marker system.
+  fluid-fluid operator (CG). The deferred correction c_iw = P_w - p_i - H_iw, P_w the marker value on
+  the surface (X_w + s d_w n_w, s = marker_scale), comes from ``mvmrg_sweeps`` re-solves within the
+  step (or, ``mvmrg_lagged``, from the last step's pressure); the fixed point is the fully coupled
+  marker system.
 * ``pseudo_neumann``: p_w^(i) = P_w + N_iw with P_w from the mirror marker of the *previous* pressure:
   the wall values are known (Dirichlet) in the PPE.
 
@@ -452,15 +453,19 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
         p0 = jnp.where(interior, state.p, p_surf)
         if mvmrg:
-            corr = jnp.zeros_like(a_w)
-            rhs = rhs_fixed + jnp.sum(a_w * (hydro + no_pen), axis=1)
-            p, info = solve(rhs, p0)
-            iters = info.iterations
-            for _ in range(config.mvmrg_sweeps):
-                pw, dry = marker_values(p)
+            def correction(p_iter):  # c_iw = P_w - p_i - H_iw from the markers of a pressure iterate
+                pw, dry = marker_values(p_iter)
                 pw_pair = ops.gather(pw, idx_wall_local)
                 dry_pair = ops.gather(dry, idx_wall_local)
-                c_new = jnp.where(dry_pair | ~is_wall_j, 0.0, pw_pair - p[:, None] - hydro)
+                return jnp.where(dry_pair | ~is_wall_j, 0.0, pw_pair - p_iter[:, None] - hydro)
+
+            # lagged: the first solve already carries the correction from the last step's pressure
+            corr = correction(state.p) if config.mvmrg_lagged else jnp.zeros_like(a_w)
+            rhs = rhs_fixed + jnp.sum(a_w * (hydro + no_pen), axis=1)
+            p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p0)
+            iters = info.iterations
+            for _ in range(config.mvmrg_sweeps):
+                c_new = correction(p)
                 corr = config.sweep_relaxation * c_new + (1.0 - config.sweep_relaxation) * corr
                 p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p)
                 iters = iters + info.iterations
