@@ -460,9 +460,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 return jnp.where(dry_pair | ~is_wall_j, 0.0, pw_pair - p_iter[:, None] - hydro)
 
             # lagged: the first solve already carries the correction from the last step's pressure
-            corr = correction(state.p) if config.mvmrg_lagged else jnp.zeros_like(a_w)
             rhs = rhs_fixed + jnp.sum(a_w * (hydro + no_pen), axis=1)
-            p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p0)
+            if config.mvmrg_lagged:
+                corr = correction(state.p)
+                p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p0)
+            else:
+                corr = jnp.zeros_like(a_w)
+                p, info = solve(rhs, p0)
             iters = info.iterations
             for _ in range(config.mvmrg_sweeps):
                 c_new = correction(p)
