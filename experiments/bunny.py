@@ -30,8 +30,6 @@ from jisph.scenefile import load_scene_file
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", nargs="?", default=os.path.join(HERE, "..", "scenes", "bunny_3d.toml"))
