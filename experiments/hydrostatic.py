@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 import jisph
-from jisph.geometry import fluid_clearance, inside_count
+from jisph.geometry import body_clearance, inside_count
 
 CASES = {
     "2d": dict(dim=2),
@@ -58,7 +58,7 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     x, p = np.asarray(state.x), np.asarray(state.p)
     y_top = scene.info["surface_y"]
     ref = scene.rho0 * 9.81 * (y_top - x[:, 1])
-    inside = [inside_count(fluid_clearance(scene.shapes, s["x"]))[0] for s in hist.snapshots]
+    inside = [inside_count(body_clearance(scene.bodies, s["x"]))[0] for s in hist.snapshots]
     return dict(
         scene=scene, state=state,
         n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), dt=solver.dt, steps=len(t), t_end=float(t[-1]),
