@@ -9,7 +9,7 @@ from dataclasses import dataclass
 BOUNDARIES = ("mvmrg", "pseudo_neumann")
 WALL_VELOCITIES = ("slip", "no_slip")
 MARKER_INTERPOLATIONS = ("corrected", "plain")
-SURFACE_PRESSURES = ("half_layer", "zero")
+SURFACE_PRESSURES = ("half_layer", "half_layer_normal", "zero")
 NEGATIVE_PRESSURES = ("clamp", "keep")
 PRECONDITIONERS = ("multigrid", "jacobi")
 H_OVER_DX_RANGE = (1.0, 2.0)
@@ -46,8 +46,14 @@ class Config:
     cg_tol, cg_maxiter: relative residual target and iteration cap of each pressure solve.
     surface_density_ratio, surface_div_r: a fluid particle is on the free surface when both
         rho / rho_lattice < surface_density_ratio and div r < surface_div_r (default 1.7 in 2-D,
-        2.4 in 3-D). surface_pressure: Dirichlet value there, ``"half_layer"`` = rho0 |g.n| dx / 2 (the
-        top particle centres lie dx/2 below the physical surface) or ``"zero"``.
+        2.4 in 3-D). surface_pressure: Dirichlet value there. ``"half_layer"`` (default) =
+        rho0 |g| dx / 2 at every surface row: the top particle centres lie dx/2 below the physical
+        surface (with 0 the still tank's floor reads -2.5 %), and a uniform value shifts the pressure
+        of a water body without changing its gradient, so the dynamics are those of ``"zero"``.
+        ``"half_layer_normal"`` = rho0 |g.n| dx / 2 with n the local surface normal (exact for a
+        tilted still surface, but it varies along a ragged one: the 2-D still tank at dx = 10 mm
+        went unstable, 0.1 m/s at t = 7.9 s and 2.7 m/s at 10 s, sooner with a smaller time step;
+        uniform and zero: 0.000 m/s at 10 s). ``"zero"``: p = 0.
     surface_div_r_alone: a fluid particle with div r below this is on the free surface whatever its
         density (default 0.75 dim: 1.5 in 2-D, 2.25 in 3-D; the interior value is dim). Spray particles
         that collide into clumps read rho above the lattice value (1.0-1.24) but div r 0.3-1.3; as

@@ -420,8 +420,16 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         one_sided = receding | (surface[:, None] & fast)
         u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
         no_pen = (rho0 / dt) * u_n * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
-        g_norm = jnp.abs(jnp.sum(g_j * normal_fluid, -1))
-        p_surf = rho0 * g_norm * dx / 2 if config.surface_pressure == "half_layer" else jnp.zeros_like(ratio)
+        # the Dirichlet value of surface rows (Config.surface_pressure): a uniform value shifts the
+        # pressure of each water body and leaves its gradient alone; one that follows the local
+        # surface normal (|g.n| dx/2) varies along a ragged surface, and that variation drove a
+        # still tank unstable (dx 10 mm: 0.1 m/s at 7.9 s, 2.7 m/s at 10 s; uniform: 0.000 m/s)
+        if config.surface_pressure == "half_layer":
+            p_surf = jnp.full_like(ratio, rho0 * g_mag * dx / 2)
+        elif config.surface_pressure == "half_layer_normal":
+            p_surf = rho0 * jnp.abs(jnp.sum(g_j * normal_fluid, -1)) * dx / 2
+        else:
+            p_surf = jnp.zeros_like(ratio)
         interior = ~surface
         interior_j = ops.gather(interior, idx_fluid_only) & is_fluid_j
         surface_j = ops.gather(surface, idx_fluid_only) & is_fluid_j

@@ -1,4 +1,6 @@
 """Free-surface detection: which fluid rows get the Dirichlet pressure."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,3 +29,30 @@ def test_a_tight_clump_of_spray_is_on_the_free_surface():
     du = np.asarray(new.u[ids] - u[ids])
     np.testing.assert_allclose(du[:, 1], -9.81 * solver.dt, atol=0.05 * 9.81 * solver.dt)  # free fall
     assert np.all(np.isfinite(np.asarray(new.x)))
+
+
+def test_a_uniform_surface_pressure_moves_the_water_as_zero_does():
+    """The Dirichlet value of the surface rows, rho0 |g| dx / 2 (Config.surface_pressure "half_layer"),
+    is the same at every row, so by linearity of the pressure equation it shifts the pressure of the
+    connected water by that constant and leaves its gradient, hence the motion, as with p = 0 at the
+    surface. The value that follows the local normal ("half_layer_normal") varies along a ragged
+    surface and pushes the water (it drove the 2-D still tank unstable at dx = 10 mm after 7 s)."""
+    dx = 0.02
+    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=dx)
+    rng = np.random.default_rng(0)
+    x = scene.fluid_x.copy()
+    top = x[:, 1] > x[:, 1].max() - 0.5 * dx
+    x[top] += rng.uniform(-0.25, 0.25, (int(top.sum()), 2)) * dx  # a ragged surface layer
+    scene = dataclasses.replace(scene, fluid_x=x)
+    params = jisph.default_params(scene)
+    out = {}
+    for sp in ("zero", "half_layer", "half_layer_normal"):
+        solver = jisph.make_solver(scene, jisph.Config(surface_pressure=sp), params)
+        new, _ = jax.jit(solver.step)(solver.init(params), params)
+        out[sp] = (np.asarray(new.u, float), np.asarray(new.p, float))
+    shift = scene.rho0 * 9.81 * dx / 2
+    np.testing.assert_allclose(out["half_layer"][1], out["zero"][1] + shift, atol=1e-3 * shift)
+    same = np.max(np.abs(out["half_layer"][0] - out["zero"][0]))
+    pushed = np.max(np.abs(out["half_layer_normal"][0] - out["zero"][0]))
+    assert same < 2e-5, same  # m/s (measured 4e-7: round-off and the solve's 1e-5 tolerance)
+    assert pushed > 2e-4, pushed  # the normal-following value moves the ragged surface (measured 1.1e-3)
