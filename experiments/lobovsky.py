@@ -12,9 +12,9 @@ Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
 
 Defaults (docs/results.md): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
 docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), and particle
-shifting 0.1 (SHIFTING; ``--scene shifting=0.05`` for the scene's default). At dx = 5 mm these put
-sensor 2 in the band 23 % of the window (trace RMS 0.54 p*; 31 % and 0.47 p* in a run without
-Config.mvmrg_correction_gain) against 17 % (0.72 p*) incompressible with shifting 0.05.
+shifting 0.1 (SHIFTING; ``--scene shifting=0.05`` for the scene's default); the scene's inelastic
+collision (``--scene inelastic=0`` turns it off). At dx = 5 mm: arrivals +0.068 / +0.074 t*, sensor
+2 in the band 24 % of the window, trace RMS 0.29 p* (0.54 before the inelastic collision).
 """
 from __future__ import annotations
 

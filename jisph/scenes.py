@@ -15,9 +15,11 @@ G = 9.81
 RHO_WATER = 997.0
 
 
-def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0) -> list:
+def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, inelastic: float = 0.0) -> list:
     """Gravity (y down), laminar viscosity if nu > 0, particle shifting if shifting > 0, particle
-    collision (pairs closer than ``collision * dx`` are separated) if collision > 0."""
+    collision (pairs closer than ``collision * dx`` are separated) if collision > 0, inelastic
+    collision (approaching pairs closer than ``inelastic * dx`` collide, restitution 0.2) if
+    inelastic > 0."""
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
     if nu > 0:
         effs.append(fx.laminar_viscosity(nu))
@@ -25,6 +27,8 @@ def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0) 
         effs.append(fx.particle_shifting(shifting))
     if collision > 0:
         effs.append(fx.particle_collision(collision))
+    if inelastic > 0:
+        effs.append(fx.inelastic_collision(inelastic))
     return effs
 
 
@@ -47,6 +51,7 @@ def hydrostatic_tank(
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
+    inelastic: float = 0.8,
     rho0: float = RHO_WATER,
 ) -> Scene:
     """Still water of ``depth`` (m) in a tank ``width`` (x) by ``breadth`` (z, 3-D) (paper §3.1).
@@ -88,7 +93,7 @@ def hydrostatic_tank(
         depth_volume = vol / (width * (breadth if dim == 3 else 1.0))
     mid = [o + 0.5 * width, o] + ([o + 0.5 * breadth] if dim == 3 else [])
     nrm = [0.0, 1.0] + ([0.0] if dim == 3 else [])
-    effs = water_effects(dim, nu, shifting, collision)
+    effs = water_effects(dim, nu, shifting, collision, inelastic)
     dom_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
     dom_hi = np.array((x_hi, o + height) + ((breadth + o,) if dim == 3 else ()))
     return Scene(
@@ -122,6 +127,7 @@ def lobovsky_dam_break(
     nu: float = 8.9e-7,
     shifting: float = 0.05,
     collision: float = 0.5,
+    inelastic: float = 0.8,
     rho0: float = RHO_WATER,
 ) -> Scene:
     """Lobovský et al. (2014) dam break (see ../shared/data/README.md): tank 1.61 m x 0.6 m
@@ -144,7 +150,7 @@ def lobovsky_dam_break(
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
     p = rho0 * G * (water_height - x[:, 1])
-    effs = water_effects(dim, nu, shifting, collision)
+    effs = water_effects(dim, nu, shifting, collision, inelastic)
     zc = (0.5 * B,) if dim == 3 else ()
     nrm = (-1.0, 0.0) + ((0.0,) if dim == 3 else ())
     sensors = tuple(Sensor(f"sensor{k + 1}", (L, yk) + zc, nrm, face=0.0042) for k, yk in enumerate((0.003, 0.015, 0.03, 0.08)))
@@ -178,6 +184,7 @@ def obstacle_dam_break(
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
+    inelastic: float = 0.8,
     rho0: float = RHO_WATER,
 ) -> Scene:
     """A water column (``column_width`` x ``water_height``, instant release) in a tank 0.8 m x 0.5 m
@@ -218,7 +225,7 @@ def obstacle_dam_break(
     p = rho0 * G * (water_height - x[:, 1])
     return Scene(
         name="obstacle", dim=2, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
-        effects=tuple(water_effects(2, nu, shifting, collision)), domain=(np.zeros(2), np.array((L, Ht + 0.2))),
+        effects=tuple(water_effects(2, nu, shifting, collision, inelastic)), domain=(np.zeros(2), np.array((L, Ht + 0.2))),
         velocity_scale=2.5 * math.sqrt(G * water_height), sensors=(Sensor("obstacle", probe[0], probe[1]),),
         info=dict(obstacle=obstacle, water_height=water_height, time_scale=math.sqrt(water_height / G),
                   pressure_scale=rho0 * G * water_height),
@@ -249,6 +256,7 @@ def bunny_drop(
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
+    inelastic: float = 0.8,
     rho0: float = RHO_WATER,
 ) -> Scene:
     """Seed paper §3.3: the Stanford bunny on the floor at the centre of a tank (``tank`` = length x
@@ -294,7 +302,7 @@ def bunny_drop(
     sensors = (Sensor("back", tuple(top), (0.0, 1.0, 0.0)), Sensor("front", tuple(front), (-1.0, 0.0, 0.0)))
     return Scene(
         name="bunny", dim=3, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
-        effects=tuple(water_effects(3, nu, shifting, collision)), domain=(np.zeros(3), np.array((L, Ht + 0.2, B))),
+        effects=tuple(water_effects(3, nu, shifting, collision, inelastic)), domain=(np.zeros(3), np.array((L, Ht + 0.2, B))),
         velocity_scale=math.sqrt(2 * G * (gate_level + water_height)), sensors=sensors,
         info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path,
                   mesh_repairs=list(bunny.repairs), bunny_bounds=[blo.tolist(), bhi.tolist()],

@@ -387,11 +387,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
         # 3. predictor
         ctx = StepContext(
-            config=config, dtype=dtype, dx=dx, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
+            config=config, dtype=dtype, dx=dx, dt=dt, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
             volume=volume, marker_weight=w_m, marker_completeness_safe=compl_safe, marker_dry=dry_m, to_walls=to_walls,
             wall_u=uw, wall_n=nw,
             idx_fluid_only=idx_fluid_only, idx_wall_local=idx_wall_local, is_wall_j=is_wall_j,
-            normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c,
+            normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c, surface=surface,
         )
         acc = jnp.zeros_like(u)
         for e in predictor_effects:

@@ -115,3 +115,58 @@ def test_collision_parts_a_corner_clump():
         x = x + _collide(x, dx)
     r = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(11)
     assert r.min() > 0.3 * dx
+
+
+def _inelastic(x, u, dx, dt=1e-3, surface=None, **kw):
+    """Velocity change from inelastic_collision over one step, every particle a neighbour of every
+    other; ``surface``: which are free-surface rows (default all, as spray)."""
+    from types import SimpleNamespace
+
+    from jisph.operators import Pairs
+
+    n = len(x)
+    idx = np.array([[j for j in range(n) if j != i] for i in range(n)])
+    xij = x[:, None, :] - x[idx]
+    r = np.linalg.norm(xij, axis=-1)
+    z = jnp.zeros(idx.shape)
+    pf = Pairs(idx=jnp.asarray(idx), mask=jnp.ones(idx.shape, bool), xij=jnp.asarray(xij), r=jnp.asarray(r), w=z,
+               gradw=jnp.zeros(xij.shape), f=z)
+    surface = np.ones(n, bool) if surface is None else surface
+    ctx = SimpleNamespace(dx=dx, dt=dt, u=jnp.asarray(u), pf=pf, idx_fluid_only=jnp.asarray(idx),
+                          surface=jnp.asarray(surface))
+    eff = fx.inelastic_collision(**kw)
+    return np.asarray(eff.accelerate(ctx, eff.defaults)) * dt
+
+
+def test_inelastic_collision_reverses_an_approaching_pair_by_the_restitution():
+    """Two particles 0.6 dx apart meeting head-on at 1 m/s each leave at e = 0.2 m/s each (relative
+    normal velocity times -e), total momentum unchanged; receding or farther (0.9 dx) pairs and a
+    lattice at rest are untouched."""
+    dx = 0.01
+    x = np.array([[0.0, 0.0], [0.6 * dx, 0.0]])
+    u = np.array([[1.0, 0.3], [-1.0, 0.3]])  # the tangential part stays
+    u1 = u + _inelastic(x, u, dx)
+    np.testing.assert_allclose(u1, [[-0.2, 0.3], [0.2, 0.3]], atol=1e-6)
+    np.testing.assert_array_equal(_inelastic(x, -u, dx), 0.0)  # receding
+    np.testing.assert_array_equal(_inelastic(np.array([[0.0, 0.0], [0.9 * dx, 0.0]]), u, dx), 0.0)
+    g = np.stack(np.meshgrid(np.arange(4) * dx, np.arange(4) * dx), -1).reshape(-1, 2)
+    np.testing.assert_array_equal(_inelastic(g, np.zeros_like(g), dx), 0.0)
+    # two interior rows: the projection holds them (surface_only, the default); all pairs collide otherwise
+    interior = np.zeros(2, bool)
+    np.testing.assert_array_equal(_inelastic(x, u, dx, surface=interior), 0.0)
+    np.testing.assert_allclose(u + _inelastic(x, u, dx, surface=interior, surface_only=False), u1, atol=1e-6)
+    # one Dirichlet member is enough
+    np.testing.assert_allclose(u + _inelastic(x, u, dx, surface=np.array([True, False])), u1, atol=1e-6)
+
+
+def test_inelastic_collision_keeps_momentum_and_loses_energy_in_a_cloud():
+    """Twelve particles within 1.5 dx with random velocities (a splash): momentum is unchanged and
+    kinetic energy falls (the pair impulses are equal and opposite, each one dissipative)."""
+    dx = 0.01
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 1.5 * dx, (12, 2))
+    u = rng.normal(0, 1.0, (12, 2))
+    du = _inelastic(x, u, dx)
+    assert np.abs(du).max() > 0.1  # some pairs collide
+    np.testing.assert_allclose(du.sum(0), 0.0, atol=1e-5)
+    assert np.sum((u + du) ** 2) < np.sum(u**2)

@@ -12,7 +12,8 @@ def test_a_tight_clump_of_spray_is_on_the_free_surface():
     """Four spray particles collided into a clump 0.3 dx across read a density above the lattice value,
     so the density test calls them interior; as an island of the PPE with no Dirichlet neighbour they
     took 260 kPa in a 10 mm dam break and kicked their neighbours to 13 m/s. div r (about 0.4 against
-    the interior 2) puts them on the surface: atmospheric pressure, free fall."""
+    the interior 2) puts them on the surface: atmospheric pressure, free fall of the clump (its
+    members also collide inelastically with each other, impulses that cancel in the mean)."""
     dx = 0.04
     scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3)
     params = jisph.default_params(scene)
@@ -27,7 +28,7 @@ def test_a_tight_clump_of_spray_is_on_the_free_surface():
     assert bool(jnp.all(new.surface[ids]))
     assert float(jnp.max(jnp.abs(new.p[ids]))) < scene.rho0 * 9.81 * dx  # atmospheric (half-layer value)
     du = np.asarray(new.u[ids] - u[ids])
-    np.testing.assert_allclose(du[:, 1], -9.81 * solver.dt, atol=0.05 * 9.81 * solver.dt)  # free fall
+    np.testing.assert_allclose(du.mean(0), [0.0, -9.81 * solver.dt], atol=0.05 * 9.81 * solver.dt)  # free fall
     assert np.all(np.isfinite(np.asarray(new.x)))
 
 
