@@ -234,7 +234,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         raise ValueError(f"h_over_dx = {float(params.h_over_dx)} outside the supported range [{lo_h}, {hi_h}] (Config.h_over_dx_max)")
     if float(params.h_over_dx) > H_OVER_DX_STABLE * (1 + 1e-6):
         warnings.warn(f"h_over_dx = {float(params.h_over_dx):.3g} is above {H_OVER_DX_STABLE}, the largest value that kept "
-                      f"the 2-D still tank still for 2 s (h/dx 1.6 and 2.0 drifted to 0.7 m/s; docs/results.md, stability)",
+                      f"the 2-D still tank still for 2 s before 2026-12-13 (now, dx 10 mm: 1.6 drifts to 0.02 m/s, 2.0 to 0.08 m/s; "
+                      f"docs/results.md, stability)",
                       stacklevel=2)
 
     # ---- static geometry -------------------------------------------------------------------------
