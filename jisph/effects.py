@@ -151,6 +151,7 @@ def inelastic_collision(distance: float = 0.8, restitution: float = 0.2, surface
     return Effect("inelastic_collision", {"distance": float(distance), "restitution": float(restitution)},
                   accelerate=accelerate)
 
+
 EFFECTS = {
     "gravity": gravity,
     "laminar_viscosity": laminar_viscosity,
