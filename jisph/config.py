@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 BOUNDARIES = ("mvmrg", "pseudo_neumann")
 WALL_VELOCITIES = ("slip", "no_slip")
+WALL_FLUX_VELOCITIES = ("marker", "row")
 MARKER_INTERPOLATIONS = ("corrected", "plain")
 SURFACE_PRESSURES = ("half_layer", "half_layer_normal", "zero")
 NEGATIVE_PRESSURES = ("clamp", "keep")
@@ -77,6 +78,17 @@ class Config:
     skin: neighbour-list skin in units of dx. dry_threshold: a marker whose kernel completeness is
         below this is dry (wall pressure 0, or per-pair elimination under MVMRG).
     dtype: "float32" (default, fast) or "float64" (gradient checks; needs jax x64 enabled).
+    ppe_hydrostatic_consistency: add rho0 g . sum_j a_ij x_ij to each PPE row, so that the hydrostatic
+        field solves the discrete system wherever the support is not symmetric (walls off the grid,
+        curved walls); False: the plain operator (docs/method.md step 4).
+    wall_flux_velocity: the normal velocity in the wall-flux term N_iw: ``"marker"`` (default) the
+        fluid velocity interpolated at the wall particle's marker, ``"row"`` the row's own velocity
+        (which pushes a particle along a curved wall; docs/method.md step 4).
+    wall_gap_not_surface: a particle whose missing support is a gap (within 1.5 dx) to a wall that
+        faces it is not a free-surface particle (docs/method.md step 2).
+    curved_wall_guard: with ``wall_guard``, curved solids at rest (meshes, discs, balls) also keep
+        fluid out by their exact signed distance, sampled on a grid of dx/4 when the solver is built
+        (docs/method.md step 6b).
     """
 
     kernel: str = "wendland_c2"
@@ -103,6 +115,10 @@ class Config:
     dry_threshold: float = 0.1
     dtype: str = "float32"
     mvmrg_correction_gain: float | None = 1.0
+    ppe_hydrostatic_consistency: bool = True
+    wall_flux_velocity: str = "marker"
+    wall_gap_not_surface: bool = True
+    curved_wall_guard: bool = True
 
     def __post_init__(self):
         def check(name, value, allowed):
@@ -111,6 +127,7 @@ class Config:
 
         check("boundary", self.boundary, BOUNDARIES)
         check("wall_velocity", self.wall_velocity, WALL_VELOCITIES)
+        check("wall_flux_velocity", self.wall_flux_velocity, WALL_FLUX_VELOCITIES)
         check("marker_interpolation", self.marker_interpolation, MARKER_INTERPOLATIONS)
         check("surface_pressure", self.surface_pressure, SURFACE_PRESSURES)
         check("negative_pressure", self.negative_pressure, NEGATIVE_PRESSURES)

@@ -399,3 +399,53 @@ def inside_count(clearance) -> tuple[int, float]:
     c = np.asarray(clearance, float)
     inside = c < -INSIDE_TOLERANCE
     return int(inside.sum()), float(-c[inside].min()) if inside.any() else 0.0
+
+
+class DistanceGrid(NamedTuple):
+    """The signed distance of one solid sampled on a regular grid (``values[i, j(, k)]`` at
+    ``origin + (i, j(, k)) * spacing``), for the wall guard of curved solids (``sample_distance``)."""
+
+    origin: np.ndarray  # (dim,) m
+    spacing: float  # m
+    values: np.ndarray  # (n_0, ..., n_dim-1) m, < 0 inside
+
+
+def distance_grid(shape: Shape, spacing: float, margin: float) -> DistanceGrid:
+    """``shape``'s exact signed distance on a grid over its bounding box grown by ``margin``."""
+    lo, hi = (np.asarray(v, float) for v in shape.bounds())
+    lo, hi = lo - margin, hi + margin
+    n = np.maximum(2, np.ceil((hi - lo) / spacing).astype(int) + 1)
+    axes = [lo[a] + spacing * np.arange(n[a]) for a in range(len(lo))]
+    pts = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], -1)
+    phi = shape.distance(pts)[0].reshape(tuple(n))
+    return DistanceGrid(lo, float(spacing), phi)
+
+
+def sample_distance(grid: DistanceGrid, x):
+    """Multilinear interpolation of a ``DistanceGrid`` at points x (n, dim) (jax): (phi, gradient,
+    inside_grid). Outside the grid phi reads 1e3 m (finite, so that derivatives through a
+    ``where`` on it stay finite)."""
+    import itertools
+
+    import jax.numpy as jnp
+
+    dim = x.shape[-1]
+    n = np.asarray(grid.values.shape)
+    vals = jnp.asarray(grid.values, x.dtype).reshape(-1)
+    rel = (x - jnp.asarray(grid.origin, x.dtype)) / grid.spacing
+    in_grid = jnp.all((rel >= 0) & (rel <= n - 1), axis=-1)
+    i0 = jnp.clip(jnp.floor(rel), 0, n - 2).astype(jnp.int32)
+    f = jnp.clip(rel - i0, 0.0, 1.0)
+    strides = np.r_[np.cumprod(n[::-1])[::-1][1:], 1]  # row-major strides
+    phi = jnp.zeros(x.shape[:-1], x.dtype)
+    grad = jnp.zeros_like(x)
+    for c in itertools.product((0, 1), repeat=dim):
+        c = np.asarray(c)
+        idx = jnp.sum((i0 + c) * strides, axis=-1)
+        v = vals[idx]
+        w_ax = jnp.where(c == 1, f, 1.0 - f)  # (n, dim)
+        phi = phi + v * jnp.prod(w_ax, axis=-1)
+        for a in range(dim):
+            others = jnp.prod(jnp.where(np.arange(dim) == a, 1.0, w_ax), axis=-1)
+            grad = grad.at[..., a].add(v * others * (1.0 if c[a] else -1.0) / grid.spacing)
+    return jnp.where(in_grid, phi, 1e3), jnp.where(in_grid[..., None], grad, 0.0), in_grid

@@ -47,7 +47,7 @@ import numpy as np
 from . import operators as ops
 from . import multigrid, pressure
 from .config import Config, H_OVER_DX_RANGE, time_step
-from .geometry import WallParticles, thin_solid_spots, wall_particles
+from .geometry import Sphere, WallParticles, distance_grid, sample_distance, thin_solid_spots, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
 
@@ -267,6 +267,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     surface_offset = dw[:, None] * nw  # wall particle -> its surface point
     surface_points = xw0 + surface_offset  # at rest (moving bodies add their offset)
     reach_lo, reach_hi = (jnp.asarray(r, dtype) for r in guard_reach(scene, walls, dx))  # wall guard
+    # curved solids at rest (meshes, discs, balls): their exact signed distance on a grid of dx/4,
+    # for the second wall guard (step 6b)
+    from .mesh import MeshSolid
+
+    curved_grids = [distance_grid(b.shape, dx / 4, dx) for b in scene.bodies
+                    if config.curved_wall_guard and b.motion is None and isinstance(b.shape, (MeshSolid, Sphere))]
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -361,11 +367,33 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         n_fluid_nb = jnp.sum(pf.mask & is_fluid_j, axis=1)
         # and a clump of spray (div r far below the interior value dim, rho high from the clumping)
         # is at atmospheric pressure too (Config.surface_div_r_alone)
-        surface = ((ratio_wet < beta) & (div_r < div_r_thr)) | (div_r < div_r_alone) | (n_fluid_nb < 3)
+        soft_surface = (ratio_wet < beta) & (div_r < div_r_thr)
+        hard_surface = (div_r < div_r_alone) | (n_fluid_nb < 3)
+        surface = soft_surface | hard_surface
         # the free-surface normal from the concentration gradient over fluid AND wall particles: in a
         # wall corner the walls fill the support sideways and the normal stays vertical
         grad_c = ops.concentration_gradient(pf, v_all)
         normal_fluid = -grad_c / jnp.sqrt(jnp.sum(grad_c**2, -1, keepdims=True) + (1e-6 / dx) ** 2)
+        if config.wall_gap_not_surface:
+            # A particle whose missing support is a gap to a wall it faces is not on the free surface.
+            # Lattice water beside a wall that does not conform to the grid leaves gaps of up to about
+            # a spacing (the fill keeps dx/2 from the surface): around a 2-D disc at dx = 10 mm 16 of
+            # the 40 particles next to it read rho/rho_lat 0.82-0.88 and div r 1.5-1.7, took the
+            # Dirichlet value deep under water, pulled the whole tank's pressure 1.4 kPa down and the
+            # still water went unstable. Vetoed: the surface test's normal points at the surface point
+            # of a wet wall particle within 1.5 dx (within 45 degrees of it) whose wall faces the
+            # particle (n_w . n < -1/2). At a waterline beside a wall the normal is along the wall
+            # (n_w . n ~ 0), and above a floor it is along the floor's normal: neither is vetoed.
+            to_sp = ops.gather(xw + surface_offset, idx_wall_local) - x[:, None, :]
+            dist_sp = jnp.sqrt(jnp.sum(to_sp**2, -1) + (1e-6 * dx) ** 2)
+            ahead = jnp.sum(to_sp * normal_fluid[:, None, :], -1) > 0.7 * dist_sp
+            facing = jnp.sum(ops.gather(nw, idx_wall_local) * normal_fluid[:, None, :], -1) < -0.5
+            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & (dist_sp < 1.5 * dx), axis=1)
+            # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads
+            # compressed: at dx = 20 mm a particle a spacing from that disc had rho/rho_lat 0.79 and
+            # div r 1.38 (clumps read 1.0-1.24)
+            clump = (div_r < div_r_alone) & ~(gap & (ratio_wet < 1.0))
+            surface = (soft_surface & ~gap) | clump | (n_fluid_nb < 3)
         near_surf = surface | ops.max_over_neighbors(pf, ops.gather(surface, idx_fluid_only) & is_fluid_j)
         L = ops.renormalisation(pf, v_all, max_gain=config.max_gradient_gain)
         a_all = 2.0 * v_all * pf.f  # a_ij = 4 m F / (rho_i + rho_j) with rho = rho0
@@ -428,6 +456,17 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # which steadies the still tanks (one-sided at every surface row, the incompatible tank's
         # corners moved at 0.41 m/s instead of 0.02; one-sided everywhere, the sloped tank 1.5 m/s)
         u_n = jnp.sum(ui_rel * n_pair, -1)
+        if config.wall_flux_velocity == "marker":
+            # the fluid's normal velocity at each wall particle's marker (Shepard over the fluid
+            # that sees it), not row i's velocity projected on every wall normal in its support: over
+            # a curved wall a particle sliding along it has u_i . n_w > 0 ahead (the wall turns
+            # away) and < 0 behind, so N_iw lowered the pressure ahead and raised it behind, a push
+            # along its motion that grew (2-D disc in still water, dx 10 mm: 2 m/s within 1 s;
+            # with the marker velocity 0.008 m/s at 1.5 s). Dry markers and fast surface pairs (spray
+            # by a wall, one-sided below) keep the row's own velocity.
+            u_mk = to_walls(w_m[..., None] * u[:, None, :]) / compl_safe[:, None]
+            un_mk = ops.gather(jnp.sum((u_mk - uw) * nw, -1), idx_wall_local)
+            u_n = jnp.where(dry_pair_m | fast_surface_pair, u_n, un_mk)
         receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
         one_sided = receding | (surface[:, None] & fast)
         u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
@@ -453,6 +492,16 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # (a floor of 1e-30 overflowed the adjoint solve's derivative in float32)
         diag = jnp.where(interior, diag, jnp.maximum(diag, 1.0 / dx**2))
         rhs_fixed = -source + jnp.sum(a_f * jnp.where(surface_j, p_surf_j, 0.0), axis=1)
+        if config.ppe_hydrostatic_consistency:
+            # The discrete Laplacian sum_j a_ij (p_i - p_j) of a linear field is rho0 g . sum_j a_ij
+            # x_ij, zero only where the support (fluid and wall volumes) is symmetric. Beside a
+            # wall off the grid it is not (the gaps above), and the hydrostatic field was not the
+            # solution of the still water's PPE (2-D disc, dx 10 mm, first step: 450 Pa off against
+            # rho0 g dx = 98 Pa, 4.5 m/s^2). Adding that term back makes p = p_surf + rho0 g.(x -
+            # x_surface) an exact solution of the discrete system for any arrangement of particles
+            # (1 Pa off, 0.008 m/s^2 there); a deferred correction with the known gradient rho0 g.
+            m1 = jnp.sum(a_all[..., None] * pf.xij, axis=1)
+            rhs_fixed = rhs_fixed + rho0 * jnp.sum(m1 * g_j, -1)
         # slight compressibility (Params.sound_speed; 0 when infinite): -lap p + p / (c dt)^2 = ... + p^n / (c dt)^2
         kappa = (1.0 / prm.sound_speed / dt) ** 2  # written so that d/dc is 0, not 0 * inf, at c = inf
         diag = jnp.where(interior, diag + kappa, diag)
@@ -560,22 +609,54 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         in_cell = is_wall_j & jnp.all((off_new <= tol + ops.gather(reach_hi, idx_wall_local))
                                       & (-off_new <= tol + ops.gather(reach_lo, idx_wall_local)), axis=-1)
         behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
+        behind_all = behind
         behind = jnp.where(in_cell, behind, -jnp.inf)
         k_in = jnp.argmax(behind, axis=1)
         depth_in = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
         inside = depth_in > 0
+        # The tip of a sharp convex corner lies in no wall particle's cell (a 90-degree wedge at dx 20 mm:
+        # the top half spacing of its apex; a particle ended a step 0.27 mm inside it). There the
+        # solid is the intersection of the faces' half-planes: a particle behind the surface plane of
+        # every wall particle within 2 dx of it, whose normals differ by more than 60 degrees (a
+        # corner, not a curved face: on a curve of radius R they differ by about 2 dx / R there), is
+        # inside; it goes out through the plane it is least behind.
+        near_w = is_wall_j & (jnp.sum(off_new**2, -1) < (2.0 * dx) ** 2)
+        n_mean = jnp.sum(jnp.where(near_w[..., None], n_pair, 0.0), axis=1)
+        n_mean = n_mean / jnp.sqrt(jnp.sum(n_mean**2, -1, keepdims=True) + 1e-12)
+        corner = jnp.any(near_w & (jnp.sum(n_pair * n_mean[:, None, :], -1) < math.cos(math.radians(30.0))), axis=1)
+        tip_inside = corner & ~inside & jnp.all(~near_w | (behind_all > 0), axis=1) & jnp.any(near_w, axis=1)
+        k_tip = jnp.argmin(jnp.where(near_w, behind_all, jnp.inf), axis=1)
+        depth_tip = jnp.take_along_axis(jnp.where(near_w, behind_all, 0.0), k_tip[:, None], 1)[:, 0]
+        k_in = jnp.where(tip_inside, k_tip, k_in)
+        depth_in = jnp.where(tip_inside, depth_tip, depth_in)
+        inside = inside | tip_inside
         depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
         n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
         uw1_in = ops.gather(uw1, jnp.take_along_axis(idx_wall_local, k_in[:, None], 1)[:, 0])
         u_rel_n = jnp.sum((u_new - uw1_in) * n_in, -1)
+        pen = depth_in  # before the wall guard
         if config.wall_guard:
             x_new = x_new + depth_in[:, None] * n_in
             u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
+            # Curved solids: the cells and planes of the wall particles follow the surface only to
+            # within a spacing's curvature (the 3-D bunny at dx 20 mm, still water: particles 0.7 and
+            # 1.3 mm inside it after 0.6 s). Their interpolated exact distance (grid dx/4, which on a
+            # convex surface reads up to ~ (dx/4)^2 / (8 R) high) puts a particle found closer than
+            # 0.02 dx to the surface, or inside, back out to 0.02 dx along the distance's gradient.
+            margin = 0.02 * dx
+            for grid in curved_grids:
+                phi_c, dphi, _ = sample_distance(grid, x_new)
+                n_c = dphi / jnp.sqrt(jnp.sum(dphi**2, -1, keepdims=True) + 1e-12)
+                bad = phi_c < margin
+                x_new = jnp.where(bad[:, None], x_new + (margin - phi_c)[:, None] * n_c, x_new)
+                un_c = jnp.sum(u_new * n_c, -1)
+                u_new = jnp.where((bad & (un_c < 0))[:, None], u_new - un_c[:, None] * n_c, u_new)
+                inside = inside | (phi_c < 0)
+                pen = jnp.maximum(pen, jnp.where(phi_c < 0, -phi_c, 0.0))
 
         p_wall, _ = marker_values(p)
 
         # diagnostics
-        pen = depth_in  # before the wall guard
         finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(p))
         if n_sensors:
             sens = sensor_pressures(sample_pts, sample_owner, n_sensors, x, p, kernel, h, volume, rho0, g_j)

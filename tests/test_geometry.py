@@ -81,3 +81,27 @@ def test_spray_over_a_tank_wall_is_above_it_not_inside_it():
     x = np.array([[1.617, 1.24], [1.617, 0.5], [0.8, 1.0], [-0.01, 0.7]])
     assert inside_count(body_clearance([tank], x))[0] == 1  # only the point beside the wall, below its top
     assert over_the_walls([tank], x) == 2
+
+
+def test_sampled_distance_of_a_ball_against_the_exact_one():
+    """The curved-wall guard's grid (dx/4) against |x - c| - R within 10 mm of the surface: above it
+    (chords of a convex distance lie above it) by at most the multilinear bound s^2/8 times the sum
+    of the second derivatives, 2/r at radius r >= R - 10 mm; normals radial."""
+    import jax.numpy as jnp
+
+    from jisph.geometry import Sphere, distance_grid, sample_distance
+
+    ball = Sphere((0.1, 0.2, 0.15), 0.06)
+    s = 0.005
+    grid = distance_grid(ball, s, 0.02)
+    x = np.random.default_rng(0).uniform([0.02, 0.12, 0.07], [0.18, 0.28, 0.23], (4000, 3))
+    phi, grad, ing = (np.asarray(v) for v in sample_distance(grid, jnp.asarray(x)))
+    exact, normal = ball.distance(x)
+    near = ing & (np.abs(exact) < 0.01)
+    assert near.sum() > 500
+    assert np.all(phi[near] - exact[near] > -1e-6)
+    assert np.all(phi[near] - exact[near] < s**2 / (4 * (0.06 - 0.01)))
+    n = grad[near] / np.linalg.norm(grad[near], axis=1, keepdims=True)
+    assert np.min(np.sum(n * normal[near], 1)) > 0.99
+    far = np.array([[1.0, 1.0, 1.0]])
+    assert float(sample_distance(grid, jnp.asarray(far))[0][0]) > 1.0  # outside the grid: far away

@@ -1,6 +1,7 @@
 """A short 2-D still tank against rho g (H - y) (paper §3.1), at the thresholds of the issue."""
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -60,3 +61,79 @@ def test_lagged_mvmrg_correction_holds_an_off_grid_tank():
     bottom = hist.array("sensors")[last, 0].mean()
     assert abs(bottom / (scene.rho0 * 9.81 * scene.info["depth"]) - 1) < 0.03
     assert hist.array("max_speed")[last].max() < 0.05
+
+
+def _disc_in_still_water(dx, config):
+    """Still water 0.22 m deep in a 0.5 m tank around a fixed disc of radius 60 mm centred 90 mm
+    above the floor: every wall of the disc is off the grid and curved. Returns (scene, solver,
+    params, top) with top the physical surface (dx/2 above the top particle centres)."""
+    import dataclasses
+
+    from jisph.geometry import Sphere
+    from jisph.scene import Body
+    from jisph.scenes import _fill
+
+    base = jisph.scenes.hydrostatic_tank(dim=2, dx=dx, depth=0.22, width=0.5)
+    bodies = base.bodies + (Body(Sphere((0.25, 0.09), 0.06), "disc"),)
+    x = _fill([b.shape for b in bodies], np.zeros(2), np.array([0.5, 0.22]), dx)
+    top = x[:, 1].max() + 0.5 * dx
+    scene = dataclasses.replace(base, bodies=bodies, fluid_x=x, fluid_u=np.zeros_like(x),
+                                fluid_p=base.rho0 * 9.81 * (top - x[:, 1]), sensors=())
+    params = jisph.default_params(scene)
+    return scene, jisph.make_solver(scene, config, params), params, top
+
+
+def _still_water_around_a_disc(dx, config):
+    scene, solver, params, top = _disc_in_still_water(dx, config)
+    n = int(math.ceil(1.0 / solver.dt / 50)) * 50
+    state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=50, snapshot_every=1)
+    return scene, solver, state, hist, top
+
+
+@pytest.mark.parametrize("dx", [0.01, 0.02])
+def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure(dx):
+    """From the hydrostatic state the first step's PPE (divergence source only) returns it: within
+    3 % of rho0 g dx at every particle. Without the hydrostatic-consistency term the 10 mm case was 450 Pa off (rho0 g dx = 98
+    Pa) next to the disc; without the wall-gap test of the free surface, particles next to the disc
+    took the Dirichlet value under water and the tank's pressure was 1.7 kPa low far from it."""
+    scene, solver, params, top = _disc_in_still_water(dx, jisph.Config())
+    # without the density-invariance term: the lattice's gaps at the disc are a real density deficit,
+    # which that term is there to close (it moves the particles, the long run below)
+    params = params.replace(relaxation_time=float("inf"))
+    state, _ = jax.jit(solver.step)(solver.init(params), params)
+    x = np.asarray(scene.fluid_x)
+    err = np.asarray(state.p) - scene.rho0 * 9.81 * (top - x[:, 1])
+    assert np.max(np.abs(err)) < 0.03 * scene.rho0 * 9.81 * dx  # the plain tank: 0.02 rho0 g dx (CG tolerance)
+    near = np.linalg.norm(x - np.array([0.25, 0.09]), axis=1) < 0.06 + 1.6 * dx
+    assert not np.any(np.asarray(state.surface)[near])  # no particle next to the disc is "free surface"
+    for kw in (dict(ppe_hydrostatic_consistency=False), dict(wall_gap_not_surface=False)):
+        _, solver_off, _, _ = _disc_in_still_water(dx, jisph.Config(**kw))
+        state_off, _ = jax.jit(solver_off.step)(solver_off.init(params), params)
+        err_off = np.asarray(state_off.p) - scene.rho0 * 9.81 * (top - x[:, 1])
+        assert np.max(np.abs(err_off)) > 0.5 * scene.rho0 * 9.81 * dx, kw
+
+
+def test_still_water_around_a_curved_off_grid_body_stays_at_rest():
+    """The disc's wall pressure (its markers, on the surface) against rho g (depth), and the speed.
+    Before the wall-gap, hydrostatic-consistency and marker-velocity fixes (docs/method.md steps 2 and
+    4) this water reached 2 m/s within 1 s and the disc read 50-70 % below rho g depth."""
+    dx = 0.01
+    scene, solver, state, hist, top = _still_water_around_a_disc(dx, jisph.Config())
+    t = hist.array("t")
+    assert hist.array("max_speed")[t > 0.5].max() < 0.05
+    w = solver.walls
+    sel = (w.body == 1) & (w.depth < 0.75 * dx)
+    surf = w.x[sel] + w.depth[sel][:, None] * w.normal[sel]
+    depth = top - surf[:, 1]
+    p = np.asarray(state.p_wall)[sel]
+    rel = (p - scene.rho0 * 9.81 * depth) / (scene.rho0 * 9.81 * depth)
+    assert abs(np.median(rel)) < 0.03 and np.percentile(np.abs(rel), 90) < 0.06
+    for snap in hist.snapshots:
+        assert np.all(fluid_clearance(scene.shapes, snap["x"]) > -1e-6)
+
+
+def test_the_old_wall_flux_velocity_is_what_destabilises_still_water_around_the_disc():
+    """The row's own velocity on every wall normal (Config.wall_flux_velocity = "row") pushes a
+    particle sliding along a convex wall forwards: the same still water goes unstable."""
+    scene, solver, state, hist, top = _still_water_around_a_disc(0.01, jisph.Config(wall_flux_velocity="row"))
+    assert hist.array("max_speed")[hist.array("t") > 0.5].max() > 0.3
