@@ -86,9 +86,12 @@ def main():
         w = solver.walls
         sel = (w.body == 1) & (w.depth < 0.75 * scene.dx)
         surf = w.x[sel] + (w.depth[sel])[:, None] * w.normal[sel]
-        free = float(np.percentile(x[:, 1], 99.5))
+        # the physical surface lies dx/2 above the top particle centres (as the Dirichlet value says)
+        free = float(np.percentile(x[:, 1], 99.5)) + 0.5 * scene.dx
         depth = free - surf[:, 1]
-        ok = depth > 2 * scene.dx
+        # dry markers (no fluid within reach of the marker: a pocket under an overhang) read exactly 0
+        dry = pw[sel] == 0.0
+        ok = (depth > 2 * scene.dx) & ~dry
         p_b, d_b = pw[sel][ok], depth[ok]
         rel = (p_b - scene.rho0 * 9.81 * d_b) / (scene.rho0 * 9.81 * d_b)
         spreads = []
@@ -97,7 +100,7 @@ def main():
             if inbin.sum() >= 3:
                 q10, q50, q90 = np.percentile(p_b[inbin], [10, 50, 90])
                 spreads.append((q90 - q10) / q50)
-        bunny_cmp = dict(n=int(ok.sum()), free_surface_y=free, median_rel_error=float(np.median(rel)),
+        bunny_cmp = dict(n=int(ok.sum()), n_dry_left_out=int(np.sum((depth > 2 * scene.dx) & dry)), free_surface_y=free, median_rel_error=float(np.median(rel)),
                          p90_abs_rel_error=float(np.percentile(np.abs(rel), 90)),
                          worst_equal_depth_spread_p10_p90=float(max(spreads)) if spreads else None)
     res = dict(status=status, n_fluid=n_f, n_wall=int(len(solver.walls.x)), n_bunny_wall=int(np.sum(solver.walls.body == 1)),

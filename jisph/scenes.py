@@ -263,6 +263,8 @@ def bunny_drop(
     tank: tuple = (0.5, 1.0, 0.3),
     gate_level: float = 0.33,
     bunny_scale: float = 1.0,
+    seat: float = 0.008,
+    at_rest: bool = False,
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
@@ -273,7 +275,15 @@ def bunny_drop(
     height x breadth, m); water ``water_height`` deep held above it on two horizontal gates at
     ``gate_level`` that slide apart in -x and +x at ``gate_speed`` (m/s) from t = 0. ``mesh``: the bunny
     file (default ../shared/data/stanford_bunny/bun_zipper_res3.ply), repaired and placed with its base
-    on the floor (jisph.mesh). Sensors on the bunny: "back" (its highest point) and "front"."""
+    on the floor (jisph.mesh), pushed ``seat`` m into it: the shipped bunny's base is open and uneven
+    (the rims of its holes lie 0-6 mm above its lowest vertex), and resting on its lowest vertex it
+    left a sliver of "fluid" 2-7 mm thick under it, which no particle can fill but wall particles
+    faced (normals pointing down into the floor; in still water particles next to the base were
+    pushed into it). Sensors on the bunny: "back" (its highest point) and "front".
+    ``at_rest``: start from the state the drop should end in instead: as many particles (to within
+    one lattice layer) filling the tank from its floor at rest with the hydrostatic pressure, and no
+    gates (they have slid away): the check of the bunny's pressure against rho g depth without
+    waiting seconds for the sloshing to die out."""
     import os
 
     from .mesh import load_mesh
@@ -289,7 +299,9 @@ def bunny_drop(
     raw = load_mesh(path)
     lo, hi = raw.bounds()
     centre = np.array([0.5 * L, 0.0, 0.5 * B])
-    shift = centre - np.array([0.5 * (lo[0] + hi[0]) * bunny_scale, lo[1] * bunny_scale, 0.5 * (lo[2] + hi[2]) * bunny_scale])
+    if seat < 0:
+        raise ValueError(f"bunny_drop: seat must be >= 0 m (how far the base is pushed into the floor), got {seat}")
+    shift = centre - np.array([0.5 * (lo[0] + hi[0]) * bunny_scale, lo[1] * bunny_scale + seat, 0.5 * (lo[2] + hi[2]) * bunny_scale])
     bunny = load_mesh(path, scale=bunny_scale, translate=shift, name="bunny")
     blo, bhi = bunny.bounds()
     if bhi[1] > gate_level - 2 * dx or np.any(blo[[0, 2]] < 0) or bhi[0] > L or bhi[2] > B:
@@ -307,6 +319,16 @@ def bunny_drop(
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.array([0.0, gate_level, 0.0]), np.array([L, gate_level + water_height, B]), dx)
     p = rho0 * G * (gate_level + water_height - x[:, 1])
+    if at_rest:
+        bodies = bodies[:2]  # the gates have slid away
+        shapes = shapes[:2]
+        n_drop, level = len(x), dx
+        while True:  # the lowest whole number of lattice layers that holds the drop's particles
+            x = _fill(shapes, np.zeros(3), np.array([L, level, B]), dx)
+            if len(x) >= n_drop or level > Ht - 2 * dx:
+                break
+            level += dx
+        p = rho0 * G * (x[:, 1].max() + 0.5 * dx - x[:, 1])
     top = bunny.vertices[np.argmax(bunny.vertices[:, 1])]
     front = bunny.vertices[np.argmin(bunny.vertices[:, 0])]
     sensors = (Sensor("back", tuple(top), (0.0, 1.0, 0.0)), Sensor("front", tuple(front), (-1.0, 0.0, 0.0)))
@@ -314,7 +336,7 @@ def bunny_drop(
         name="bunny", dim=3, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
         effects=tuple(water_effects(3, nu, shifting, collision, inelastic)), domain=(np.zeros(3), np.array((L, Ht + 0.2, B))),
         velocity_scale=math.sqrt(2 * G * (gate_level + water_height)), sensors=sensors,
-        info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path,
+        info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path, at_rest=at_rest,
                   mesh_repairs=list(bunny.repairs), bunny_bounds=[blo.tolist(), bhi.tolist()],
                   time_scale=math.sqrt((gate_level + water_height) / G),
                   pressure_scale=rho0 * G * (gate_level + water_height)),

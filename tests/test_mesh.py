@@ -104,10 +104,24 @@ def test_the_bunny_scene_places_the_repaired_bunny_on_the_floor(shared_data):
 
     scene = jisph.scenes.bunny_drop(dx=0.04)
     lo, hi = (np.asarray(v) for v in scene.info["bunny_bounds"])
-    assert abs(lo[1]) < 1e-9 and hi[1] < scene.info["gate_level"]  # on the floor, under the gates
+    assert abs(lo[1] + 0.008) < 1e-9 and hi[1] < scene.info["gate_level"]  # 8 mm into the floor, under the gates
+    # seated so: no sliver of "fluid" under the open, uneven base. Just above the floor, under the
+    # middle of the base (the centre 60 x 40 mm of the footprint), all but a corner are inside the bunny
+    bunny = scene.bodies[1].shape
+    g = np.stack(np.meshgrid(np.linspace(0.22, 0.28, 7), [0.0005], np.linspace(0.13, 0.17, 5), indexing="ij"), -1)
+    assert np.mean(bunny.inside(g.reshape(-1, 3))) > 0.95
+    unseated = jisph.scenes.bunny_drop(dx=0.04, seat=0.0).bodies[1].shape  # as it was: most of them outside
+    assert np.mean(unseated.inside(g.reshape(-1, 3))) < 0.5
     np.testing.assert_allclose(0.5 * (lo + hi)[[0, 2]], [0.25, 0.15], atol=1e-9)  # at the centre
     assert "duplicate faces" in " ".join(scene.info["mesh_repairs"])
     assert np.min(fluid_clearance(scene.shapes, scene.fluid_x)) >= 0.5 * scene.dx - 1e-9
     assert np.all(scene.fluid_x[:, 1] > scene.info["gate_level"])  # the water starts on the gates
     with pytest.raises(MeshError, match="does not exist"):
         jisph.scenes.bunny_drop(dx=0.04, mesh="no/such/bunny.ply")
+    with pytest.raises(ValueError, match="seat must be >= 0"):
+        jisph.scenes.bunny_drop(dx=0.04, seat=-0.01)
+    rest = jisph.scenes.bunny_drop(dx=0.04, at_rest=True)  # the state the drop should end in
+    layer = 0.5 * 0.3 / 0.04**2  # particles in one lattice layer of the tank
+    assert scene.n_fluid <= rest.n_fluid < scene.n_fluid + layer
+    assert rest.fluid_x[:, 1].max() < rest.info["gate_level"] and np.min(fluid_clearance(rest.shapes, rest.fluid_x)) >= 0.5 * rest.dx - 1e-9
+    np.testing.assert_allclose(rest.fluid_p, rest.rho0 * 9.81 * (rest.fluid_x[:, 1].max() + 0.02 - rest.fluid_x[:, 1]))
