@@ -3,13 +3,16 @@
     python experiments/bunny.py                                   # scenes/bunny_3d.toml (dx = 20 mm, 2 s)
     python experiments/bunny.py --set parameters.dx=0.04 end_time=0.4   # quick look
     python experiments/bunny.py --out results/bunny --resume            # continue a stopped run
+    python experiments/bunny.py --set parameters.at_rest=true end_time=1.0 --out results/bunny_at_rest
+                                                  # start from the water at rest: the pressure check
 
 Runs the scene file through jisph.driver (run.h5 + run.xdmf with pressure snapshots, sensors.csv),
 writes the PNG snapshots (jisph plot: centre plane coloured by pressure), and checks at every
 snapshot: fluid particles inside any solid (exact signed distance to the tank, the bunny mesh and
 the gates at their positions), the particle count, non-finite values. At the end the pressure of the
 bunny's wall particles (their marker values, on the surface) is compared with rho g (depth below the
-free surface), with its spread at equal depth (bins of dx); ``at_rest`` says whether the water has
+free surface), with its spread at equal depth (the p10-p90 range of the relative error in bins of dx/2
+of depth); ``at_rest`` says whether the water has
 come to rest (largest speed < 0.05 m/s): without it the comparison is only a progress report.
 Writes results/bunny/summary.json beside the run directory (--check-only: summary_check.json).
 """
@@ -78,7 +81,7 @@ def main():
     speed = np.linalg.norm(u, axis=1)
     rest = float(np.max(speed)) < 0.05
     # the bunny's wall pressure (marker values, on the surface) against rho g (depth below the free
-    # surface), and its spread at equal depth (bins of dx); computed at rest or not, so that a run
+    # surface), and its spread at equal depth (bins of dx/2); computed at rest or not, so that a run
     # that has not settled shows how far it is (at_rest says which)
     pw = last["p"][kind == 1] if kind is not None else None
     bunny_cmp = None
@@ -94,12 +97,15 @@ def main():
         ok = (depth > 2 * scene.dx) & ~dry
         p_b, d_b = pw[sel][ok], depth[ok]
         rel = (p_b - scene.rho0 * 9.81 * d_b) / (scene.rho0 * 9.81 * d_b)
+        # at equal depth: in bins of dx/2 of depth, the p10-p90 spread of the relative error (the
+        # pressure less rho g depth of each point, over rho g depth), so that the bin's own
+        # hydrostatic range does not count as disagreement
         spreads = []
-        for k in np.unique(np.floor(d_b / scene.dx)):
-            inbin = np.floor(d_b / scene.dx) == k
+        for k in np.unique(np.floor(d_b / (0.5 * scene.dx))):
+            inbin = np.floor(d_b / (0.5 * scene.dx)) == k
             if inbin.sum() >= 3:
-                q10, q50, q90 = np.percentile(p_b[inbin], [10, 50, 90])
-                spreads.append((q90 - q10) / q50)
+                q10, q90 = np.percentile(rel[inbin], [10, 90])
+                spreads.append(float(q90 - q10))
         bunny_cmp = dict(n=int(ok.sum()), n_dry_left_out=int(np.sum((depth > 2 * scene.dx) & dry)), free_surface_y=free, median_rel_error=float(np.median(rel)),
                          p90_abs_rel_error=float(np.percentile(np.abs(rel), 90)),
                          worst_equal_depth_spread_p10_p90=float(max(spreads)) if spreads else None)

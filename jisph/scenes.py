@@ -265,6 +265,7 @@ def bunny_drop(
     bunny_scale: float = 1.0,
     seat: float = 0.008,
     at_rest: bool = False,
+    lid: bool = False,
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
@@ -283,7 +284,9 @@ def bunny_drop(
     ``at_rest``: start from the state the drop should end in instead: as many particles (to within
     one lattice layer) filling the tank from its floor at rest with the hydrostatic pressure, and no
     gates (they have slid away): the check of the bunny's pressure against rho g depth without
-    waiting seconds for the sloshing to die out."""
+    waiting seconds for the sloshing to die out. ``lid``: the tank is closed at its top (a lid
+    ``4 dx`` thick): splash the method throws higher than the walls then stays in the tank (with it
+    open, one particle flew over the 1 m wall at 0.6 s and fell outside, where there is no floor)."""
     import os
 
     from .mesh import load_mesh
@@ -319,9 +322,12 @@ def bunny_drop(
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.array([0.0, gate_level, 0.0]), np.array([L, gate_level + water_height, B]), dx)
     p = rho0 * G * (gate_level + water_height - x[:, 1])
+    if lid:
+        bodies = bodies + (Body(Box((-th, Ht, -th), (L + th, Ht + th, B + th)), "lid"),)
+        shapes = [b.shape for b in bodies]
     if at_rest:
-        bodies = bodies[:2]  # the gates have slid away
-        shapes = shapes[:2]
+        bodies = (bodies[:2] + bodies[4:])  # the gates have slid away
+        shapes = [b.shape for b in bodies]
         n_drop, level = len(x), dx
         while True:  # the lowest whole number of lattice layers that holds the drop's particles
             x = _fill(shapes, np.zeros(3), np.array([L, level, B]), dx)
@@ -334,9 +340,9 @@ def bunny_drop(
     sensors = (Sensor("back", tuple(top), (0.0, 1.0, 0.0)), Sensor("front", tuple(front), (-1.0, 0.0, 0.0)))
     return Scene(
         name="bunny", dim=3, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
-        effects=tuple(water_effects(3, nu, shifting, collision, inelastic)), domain=(np.zeros(3), np.array((L, Ht + 0.2, B))),
+        effects=tuple(water_effects(3, nu, shifting, collision, inelastic)), domain=(np.zeros(3), np.array((L, Ht if lid else Ht + 0.2, B))),
         velocity_scale=math.sqrt(2 * G * (gate_level + water_height)), sensors=sensors,
-        info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path, at_rest=at_rest,
+        info=dict(water_height=water_height, gate_level=gate_level, gate_speed=gate_speed, mesh=path, at_rest=at_rest, lid=lid,
                   mesh_repairs=list(bunny.repairs), bunny_bounds=[blo.tolist(), bhi.tolist()],
                   time_scale=math.sqrt((gate_level + water_height) / G),
                   pressure_scale=rho0 * G * (gate_level + water_height)),

@@ -388,7 +388,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             dist_sp = jnp.sqrt(jnp.sum(to_sp**2, -1) + (1e-6 * dx) ** 2)
             ahead = jnp.sum(to_sp * normal_fluid[:, None, :], -1) > 0.7 * dist_sp
             facing = jnp.sum(ops.gather(nw, idx_wall_local) * normal_fluid[:, None, :], -1) < -0.5
-            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & (dist_sp < 1.5 * dx), axis=1)
+            # Only in slow, well-filled water, where the gap is the lattice's: a fast row (spray, a
+            # sheet running along a wall, faster than sqrt(g dx) relative to it) or a sparse one
+            # (rho/rho_lat < 0.75: a sheet a particle or two thick) is a real free surface beside a
+            # wall and keeps its flag, as before the veto.
+            slow_j = jnp.sum((u[:, None, :] - ops.gather(uw, idx_wall_local)) ** 2, -1) <= g_mag * dx
+            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & slow_j & (dist_sp < 1.5 * dx), axis=1)
+            gap = gap & (ratio_wet >= 0.75)
             # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads
             # compressed: at dx = 20 mm a particle a spacing from that disc had rho/rho_lat 0.79 and
             # div r 1.38 (clumps read 1.0-1.24)
@@ -640,10 +646,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
             # Curved solids: the cells and planes of the wall particles follow the surface only to
             # within a spacing's curvature (the 3-D bunny at dx 20 mm, still water: particles 0.7 and
-            # 1.3 mm inside it after 0.6 s). Their interpolated exact distance (grid dx/4, which on a
-            # convex surface reads up to ~ (dx/4)^2 / (8 R) high) puts a particle found closer than
-            # 0.02 dx to the surface, or inside, back out to 0.02 dx along the distance's gradient.
-            margin = 0.02 * dx
+            # 1.3 mm inside it after 0.6 s). Their interpolated exact distance (grid dx/4) puts a
+            # particle found closer than 0.1 dx to the surface, or inside, back out to 0.1 dx along
+            # the distance's gradient. On a smooth convex surface the interpolation reads at most
+            # (dx/4)^2 / (4 R) high; at the bunny's creases and the cracks of its mesh (where the
+            # sign of the distance jumps) inside points read up to 2.8 mm (99.9 %) high at dx 20 mm.
+            margin = 0.1 * dx
             for grid in curved_grids:
                 phi_c, dphi, _ = sample_distance(grid, x_new)
                 n_c = dphi / jnp.sqrt(jnp.sum(dphi**2, -1, keepdims=True) + 1e-12)

@@ -120,6 +120,9 @@ def test_the_bunny_scene_places_the_repaired_bunny_on_the_floor(shared_data):
         jisph.scenes.bunny_drop(dx=0.04, mesh="no/such/bunny.ply")
     with pytest.raises(ValueError, match="seat must be >= 0"):
         jisph.scenes.bunny_drop(dx=0.04, seat=-0.01)
+    closed = jisph.scenes.bunny_drop(dx=0.04, lid=True)
+    assert [b.name for b in closed.bodies][-1] == "lid" and closed.domain[1][1] == 1.0
+    assert closed.bodies[-1].shape.distance(np.array([[0.25, 0.999, 0.15]]))[0][0] > 0  # under the lid: fluid
     rest = jisph.scenes.bunny_drop(dx=0.04, at_rest=True)  # the state the drop should end in
     layer = 0.5 * 0.3 / 0.04**2  # particles in one lattice layer of the tank
     assert scene.n_fluid <= rest.n_fluid < scene.n_fluid + layer
