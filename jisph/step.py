@@ -359,6 +359,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # (in a 3-D tank corner div r read 2.47 against the 2.4 threshold; 2.16 without the dry walls),
         # and a splash touching only dry walls would be an interior row without fluid neighbours.
         wet_j = ops.gather(~dry_m, idx_wall_local)
+        n_pair = ops.gather(nw, idx_wall_local)  # (n_f, K, dim)
+        uw_pair = ops.gather(uw, idx_wall_local)
+        # u^n relative to the wall, and pairs faster than sqrt(g dx) (Froude number on dx above 1):
+        # for the surface test, the marker offset and N_iw below
+        ui_rel = u[:, None, :] - uw_pair
+        fast = jnp.sum(ui_rel**2, -1) > g_mag * dx
         v_wet = jnp.where(is_wall_j & ~wet_j, 0.0, v_all)
         ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
         div_r = ops.position_divergence(pf, v_wet)
@@ -387,13 +393,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             to_sp = ops.gather(xw + surface_offset, idx_wall_local) - x[:, None, :]
             dist_sp = jnp.sqrt(jnp.sum(to_sp**2, -1) + (1e-6 * dx) ** 2)
             ahead = jnp.sum(to_sp * normal_fluid[:, None, :], -1) > 0.7 * dist_sp
-            facing = jnp.sum(ops.gather(nw, idx_wall_local) * normal_fluid[:, None, :], -1) < -0.5
+            facing = jnp.sum(n_pair * normal_fluid[:, None, :], -1) < -0.5
             # Only in slow, well-filled water, where the gap is the lattice's: a fast row (spray, a
             # sheet running along a wall, faster than sqrt(g dx) relative to it) or a sparse one
             # (rho/rho_lat < 0.75: a sheet a particle or two thick) is a real free surface beside a
             # wall and keeps its flag, as before the veto.
-            slow_j = jnp.sum((u[:, None, :] - ops.gather(uw, idx_wall_local)) ** 2, -1) <= g_mag * dx
-            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & slow_j & (dist_sp < 1.5 * dx), axis=1)
+            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & ~fast & (dist_sp < 1.5 * dx), axis=1)
             gap = gap & (ratio_wet >= 0.75)
             # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads
             # compressed: at dx = 20 mm a particle a spacing from that disc had rho/rho_lat 0.79 and
@@ -406,9 +411,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         a_f = jnp.where(is_fluid_j, a_all, 0.0)
         a_w = a_all - a_f
 
-        # pair data for wall neighbours
-        n_pair = ops.gather(nw, idx_wall_local)  # (n_f, K, dim)
-        uw_pair = ops.gather(uw, idx_wall_local)
+        # pair data for wall neighbours (n_pair, uw_pair: above)
         aw_pair = ops.gather(aw, idx_wall_local)
         xw_minus_xi = -pf.xij
         hydro = rho0 * jnp.sum((g_j - aw_pair) * xw_minus_xi, -1)  # H_iw
@@ -426,13 +429,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # its pressure is the surface value, not a hydrostatic field) into a wet marker: only the
         # Neumann part. Slow surface rows keep the full offset (a still tank's waterline: with the
         # Neumann part alone for every surface row its corners moved at 0.026 m/s against < 0.014).
-        # u^n relative to the wall (u^n, not u*: the body-force part of u* is already in H_iw,
-        # dp/dn = (rho0/dt)(u* - U^{n+1}).n), and pairs faster than sqrt(g dx) (Froude number on dx above 1)
-        ui_rel = u[:, None, :] - uw_pair
-        fast = jnp.sum(ui_rel**2, -1) > g_mag * dx
+        # "Fast" uses u^n relative to the wall (u^n, not u*: the body-force part of u* is already in
+        # H_iw, dp/dn = (rho0/dt)(u* - U^{n+1}).n).
         fast_surface_pair = surface[:, None] & fast
         hydro_marker = jnp.where(fast_surface_pair, hydro_normal, hydro)
-
 
         # 3. predictor
         ctx = StepContext(
