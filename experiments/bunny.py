@@ -89,8 +89,15 @@ def main():
         w = solver.walls
         sel = (w.body == 1) & (w.depth < 0.75 * scene.dx)
         surf = w.x[sel] + (w.depth[sel])[:, None] * w.normal[sel]
-        # the physical surface lies dx/2 above the top particle centres (as the Dirichlet value says)
-        free = float(np.percentile(x[:, 1], 99.5)) + 0.5 * scene.dx
+        # the free surface: the median over columns of dx x dx (x, z) of the top particle's height,
+        # plus dx/2 (the physical surface lies dx/2 above the top particle centres, as the Dirichlet
+        # value says); a high percentile of all heights picked the bumps of a ragged surface and
+        # drops left under the lid (1 cm high, 5 % at the bunny's depth)
+        cols = np.floor(x[:, [0, 2]] / scene.dx).astype(int)
+        _, col = np.unique(cols, axis=0, return_inverse=True)
+        tops = np.full(col.max() + 1, -np.inf)
+        np.maximum.at(tops, col.ravel(), x[:, 1])
+        free = float(np.median(tops)) + 0.5 * scene.dx
         depth = free - surf[:, 1]
         # dry markers (no fluid within reach of the marker: a pocket under an overhang) read exactly 0
         dry = pw[sel] == 0.0
