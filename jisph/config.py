@@ -86,6 +86,9 @@ class Config:
         (which pushes a particle along a curved wall; docs/method.md step 4).
     wall_gap_not_surface: a particle whose missing support is a gap (within 1.5 dx) to a wall that
         faces it is not a free-surface particle (docs/method.md step 2).
+    ceiling_holds_surface: False (default): a wall facing along gravity (a lid, an overhang) does not
+        hold free-surface particles up by the hydrostatic offset and the wall-flux term; True: the old
+        behaviour, in which drops under a lid hung still (docs/method.md step 4).
     curved_wall_guard: with ``wall_guard``, curved solids at rest (meshes, discs, balls) also keep
         fluid out by their exact signed distance, sampled on a grid of dx/4 when the solver is built
         (docs/method.md step 6b).
@@ -119,6 +122,7 @@ class Config:
     wall_flux_velocity: str = "marker"
     wall_gap_not_surface: bool = True
     curved_wall_guard: bool = True
+    ceiling_holds_surface: bool = False
 
     def __post_init__(self):
         def check(name, value, allowed):

@@ -433,6 +433,20 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # H_iw, dp/dn = (rho0/dt)(u* - U^{n+1}).n).
         fast_surface_pair = surface[:, None] & fast
         hydro_marker = jnp.where(fast_surface_pair, hydro_normal, hydro)
+        # A ceiling (a wall whose normal has the effective gravity's direction: a lid, an overhang)
+        # does not hold free-surface water up. The hydrostatic offset there is negative, -rho0 g d,
+        # and sucked a surface particle against it with exactly gravity's force: drops under a
+        # lid hung still (dx 20 mm, 0.5 dx under the lid: 0 m/s after 0.1 s against 0.98 of free
+        # fall), and in the bunny run the splash left drops under the 1 m lid that fell now and then
+        # into the settling water. A surface row sees such a wall at its own pressure (no offset)
+        # and N_iw holds it back only when it approaches (Config.ceiling_holds_surface = False).
+        if config.ceiling_holds_surface:
+            ceiling_surface_pair = jnp.zeros_like(fast)
+        else:
+            ceiling = jnp.sum((g_j - aw_pair) * n_pair, -1) > 0.1 * g_mag
+            ceiling_surface_pair = surface[:, None] & ceiling
+            hydro_elim = jnp.where(ceiling_surface_pair, 0.0, hydro_elim)
+            hydro_marker = jnp.where(ceiling_surface_pair, 0.0, hydro_marker)
 
         # 3. predictor
         ctx = StepContext(
@@ -474,7 +488,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             un_mk = ops.gather(jnp.sum((u_mk - uw) * nw, -1), idx_wall_local)
             u_n = jnp.where(dry_pair_m | fast_surface_pair, u_n, un_mk)
         receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
-        one_sided = receding | (surface[:, None] & fast)
+        one_sided = receding | (surface[:, None] & fast) | ceiling_surface_pair
         u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
         no_pen = (rho0 / dt) * u_n * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         # the Dirichlet value of surface rows (Config.surface_pressure): a uniform value shifts the

@@ -6,6 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jisph
+from jisph.geometry import Box
+from jisph.scene import Body
 
 
 def test_a_tight_clump_of_spray_is_on_the_free_surface():
@@ -85,3 +87,32 @@ def test_spray_beside_a_vertical_wall_falls_freely():
     v = np.asarray(state.u[k:, 1])
     np.testing.assert_allclose(v, 2.0 - 9.81 * t, atol=2e-3)
     np.testing.assert_allclose(np.asarray(state.x[k:, 0]), spray[:, 0], atol=1e-3 * dx)  # not pushed off the wall
+
+
+def test_drops_under_a_lid_fall_freely():
+    """Drops touching a lid (0.5 dx under it: a lone one, a pair side by side) and one 1.5 dx under it,
+    at rest, 0.2 m above the water of a closed tank: all fall as in free fall. A ceiling's hydrostatic
+    offset, -rho0 g d, sucked a surface particle against it with gravity's own force: with
+    ``ceiling_holds_surface`` (the old behaviour) the touching drops still hang after 0.1 s."""
+    base = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02)
+    dx, top = base.dx, float(base.fluid_x[:, 1].max())
+    width = float(base.domain[1][0])
+    y_lid = top + 0.2
+    lid = Body(Box((-4 * dx, y_lid), (width + 4 * dx, y_lid + 4 * dx)), "lid")
+    drops = np.array([[0.1, y_lid - dx / 2], [0.2, y_lid - dx / 2], [0.2 + dx, y_lid - dx / 2], [0.3, y_lid - 1.5 * dx]])
+    x = np.concatenate([base.fluid_x, drops])
+    scene = dataclasses.replace(base, fluid_x=x, fluid_u=np.zeros_like(x), bodies=base.bodies + (lid,),
+                                fluid_p=np.concatenate([base.fluid_p, np.zeros(len(drops))]),
+                                domain=(base.domain[0], np.array([width, y_lid])))
+    k = base.n_fluid
+    out = {}
+    for holds in (False, True):
+        solver = jisph.make_solver(scene, jisph.Config(ceiling_holds_surface=holds))
+        params = jisph.default_params(scene)
+        n = int(0.1 / solver.dt)
+        state, _ = jisph.simulate(solver, solver.init(params), params, n, chunk=n, snapshot_every=0)
+        out[holds] = (float(state.t), np.asarray(state.u[k:, 1]))
+    t, v = out[False]
+    np.testing.assert_allclose(v, -9.81 * t, atol=2e-3)  # 0.98 m/s down (measured within 1e-5)
+    t, v = out[True]
+    assert np.all(np.abs(v[:3]) < 0.1), v  # they hung (measured 3e-9 m/s)
