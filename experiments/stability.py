@@ -75,6 +75,13 @@ def run_case(name, scene, config, t_end, params=None, chunk=25):
                inside_solid=worst_in, deepest_mm=1e3 * deepest, escaped=escaped, over_walls=over,
                max_speed=float(speeds.max()) if len(speeds) else 0.0, speed_bound=u_bound, p99_over_rho_g_H=p99,
                stopped=failed)
+    if len(speeds):  # when the largest speed came (a step), and where the fastest particle of a snapshot was
+        row["max_speed_t"] = float(hist.array("t")[int(np.argmax(speeds))])
+        fast = [(float(np.linalg.norm(sn["u"], axis=1).max()), sn) for sn in hist.snapshots]
+        if fast:
+            v, sn = max(fast, key=lambda f: f[0])
+            i = int(np.argmax(np.linalg.norm(sn["u"], axis=1)))
+            row["fastest_snapshot"] = dict(t=float(sn["t"]), speed=v, x=[round(float(c), 4) for c in sn["x"][i]])
     row["passed"] = bool(row["finite"] and worst_in == 0 and escaped == 0 and row["max_speed"] <= u_bound
                          and p99 <= P_LIMIT and failed is None)
     return row, solver, state, hist
@@ -197,7 +204,7 @@ CASES = {
 }
 
 COLUMNS = ["case", "passed", "n_fluid", "dx", "steps", "wall_s", "t_reached", "finite", "inside_solid", "deepest_mm",
-           "escaped", "over_walls", "max_speed", "speed_bound", "p99_over_rho_g_H", "drift_speed_last20pct", "bottom_err",
+           "escaped", "over_walls", "max_speed", "max_speed_t", "speed_bound", "p99_over_rho_g_H", "drift_speed_last20pct", "bottom_err",
            "free_fall_err_mm", "max_dp_over_rho_g_H", "t_star_reached", "stopped"]
 
 
