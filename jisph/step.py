@@ -271,8 +271,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     # for the second wall guard (step 6b)
     from .mesh import MeshSolid
 
-    curved_grids = [distance_grid(b.shape, dx / 4, dx) for b in scene.bodies
-                    if config.curved_wall_guard and b.motion is None and isinstance(b.shape, (MeshSolid, Sphere))]
+    curved_bodies = [i for i, b in enumerate(scene.bodies)
+                     if config.curved_wall_guard and b.motion is None and isinstance(b.shape, (MeshSolid, Sphere))]
+    curved_grids = [distance_grid(scene.bodies[i].shape, dx / 4, dx) for i in curved_bodies]
+    curved_w = jnp.asarray(np.isin(walls.body, curved_bodies))  # wall particles of those solids
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -622,42 +624,50 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         xw1, uw1, _ = wall_state(t_new)  # walls at the step's end
         sp_pair = ops.gather(xw1 + surface_offset if any_moving else surface_points, idx_wall_local)
         xw_pair = ops.gather(xw1, idx_wall_local)
-        off_new = x_new[:, None, :] - xw_pair
         # the cell reaches out along the normal to the surface when the surface lies beyond the cell
         # face (an off-grid wall: the surface of a first-layer particle can be up to dx from it)
         tol = 0.5 * dx * (1 + 1e-4)
-        in_cell = is_wall_j & jnp.all((off_new <= tol + ops.gather(reach_hi, idx_wall_local))
-                                      & (-off_new <= tol + ops.gather(reach_lo, idx_wall_local)), axis=-1)
-        behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
-        behind_all = behind
-        behind = jnp.where(in_cell, behind, -jnp.inf)
-        k_in = jnp.argmax(behind, axis=1)
-        depth_in = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
-        inside = depth_in > 0
-        # The tip of a sharp convex corner lies in no wall particle's cell (a 90-degree wedge at dx 20 mm:
-        # the top half spacing of its apex; a particle ended a step 0.27 mm inside it). There the
-        # solid is the intersection of the faces' half-planes: a particle behind the surface plane of
-        # every wall particle within 2 dx of it, whose normals differ by more than 60 degrees (a
-        # corner, not a curved face: on a curve of radius R they differ by about 2 dx / R there), is
-        # inside; it goes out through the plane it is least behind.
-        near_w = is_wall_j & (jnp.sum(off_new**2, -1) < (2.0 * dx) ** 2)
-        n_mean = jnp.sum(jnp.where(near_w[..., None], n_pair, 0.0), axis=1)
-        n_mean = n_mean / jnp.sqrt(jnp.sum(n_mean**2, -1, keepdims=True) + 1e-12)
-        corner = jnp.any(near_w & (jnp.sum(n_pair * n_mean[:, None, :], -1) < math.cos(math.radians(30.0))), axis=1)
-        tip_inside = corner & ~inside & jnp.all(~near_w | (behind_all > 0), axis=1) & jnp.any(near_w, axis=1)
-        k_tip = jnp.argmin(jnp.where(near_w, behind_all, jnp.inf), axis=1)
-        depth_tip = jnp.take_along_axis(jnp.where(near_w, behind_all, 0.0), k_tip[:, None], 1)[:, 0]
-        k_in = jnp.where(tip_inside, k_tip, k_in)
-        depth_in = jnp.where(tip_inside, depth_tip, depth_in)
-        inside = inside | tip_inside
-        depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
-        n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
-        uw1_in = ops.gather(uw1, jnp.take_along_axis(idx_wall_local, k_in[:, None], 1)[:, 0])
-        u_rel_n = jnp.sum((u_new - uw1_in) * n_in, -1)
-        pen = depth_in  # before the wall guard
-        if config.wall_guard:
-            x_new = x_new + depth_in[:, None] * n_in
-            u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
+        reach_hi_pair = ops.gather(reach_hi, idx_wall_local)
+        reach_lo_pair = ops.gather(reach_lo, idx_wall_local)
+
+        def plane_guard(x_new, u_new, walls_j):
+            """(x, u, inside, depth): particles put back on the surface plane of the wall particles
+            ``walls_j`` (a pair mask) they are inside of."""
+            off_new = x_new[:, None, :] - xw_pair
+            in_cell = walls_j & jnp.all((off_new <= tol + reach_hi_pair) & (-off_new <= tol + reach_lo_pair), axis=-1)
+            behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
+            behind_all = behind
+            behind = jnp.where(in_cell, behind, -jnp.inf)
+            k_in = jnp.argmax(behind, axis=1)
+            depth_in = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
+            inside = depth_in > 0
+            # The tip of a sharp convex corner lies in no wall particle's cell (a 90-degree wedge at dx 20 mm:
+            # the top half spacing of its apex; a particle ended a step 0.27 mm inside it). There the
+            # solid is the intersection of the faces' half-planes: a particle behind the surface plane of
+            # every wall particle within 2 dx of it, whose normals differ by more than 60 degrees (a
+            # corner, not a curved face: on a curve of radius R they differ by about 2 dx / R there), is
+            # inside; it goes out through the plane it is least behind.
+            near_w = walls_j & (jnp.sum(off_new**2, -1) < (2.0 * dx) ** 2)
+            n_mean = jnp.sum(jnp.where(near_w[..., None], n_pair, 0.0), axis=1)
+            n_mean = n_mean / jnp.sqrt(jnp.sum(n_mean**2, -1, keepdims=True) + 1e-12)
+            corner = jnp.any(near_w & (jnp.sum(n_pair * n_mean[:, None, :], -1) < math.cos(math.radians(30.0))), axis=1)
+            tip_inside = corner & ~inside & jnp.all(~near_w | (behind_all > 0), axis=1) & jnp.any(near_w, axis=1)
+            k_tip = jnp.argmin(jnp.where(near_w, behind_all, jnp.inf), axis=1)
+            depth_tip = jnp.take_along_axis(jnp.where(near_w, behind_all, 0.0), k_tip[:, None], 1)[:, 0]
+            k_in = jnp.where(tip_inside, k_tip, k_in)
+            depth_in = jnp.where(tip_inside, depth_tip, depth_in)
+            inside = inside | tip_inside
+            depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
+            n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
+            uw1_in = ops.gather(uw1, jnp.take_along_axis(idx_wall_local, k_in[:, None], 1)[:, 0])
+            u_rel_n = jnp.sum((u_new - uw1_in) * n_in, -1)
+            if config.wall_guard:
+                x_new = x_new + depth_in[:, None] * n_in
+                u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
+            return x_new, u_new, inside, depth_in
+
+        x_new, u_new, inside, pen = plane_guard(x_new, u_new, is_wall_j)  # pen: before the wall guard
+        if config.wall_guard and curved_grids:
             # Curved solids: the cells and planes of the wall particles follow the surface only to
             # within a spacing's curvature (the 3-D bunny at dx 20 mm, still water: particles 0.7 and
             # 1.3 mm inside it after 0.6 s). Their interpolated exact distance (grid dx/4) puts a
@@ -675,6 +685,16 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 u_new = jnp.where((bad & (un_c < 0))[:, None], u_new - un_c[:, None] * n_c, u_new)
                 inside = inside | (phi_c < 0)
                 pen = jnp.maximum(pen, jnp.where(phi_c < 0, -phi_c, 0.0))
+        # Each pass puts a particle back through one plane, the one it is deepest behind; in a concave
+        # corner it can be behind two (three at a 3-D vertex) and stayed behind the shallower one (the
+        # 3-D bunny run: 10 um inside the tank at a vertical edge). And the curved push above may go
+        # into a flat solid: in the crease between the bunny's overhanging base and the floor its
+        # outward normal points down, and a particle 1.9 mm from the bunny was pushed 1.4 mm into the
+        # floor (3-D drop, t = 0.41 s). So the flat solids' planes are applied dim - 1 times more.
+        flat_j = is_wall_j & ~ops.gather(curved_w, idx_wall_local)
+        for _ in range(dim - 1):
+            x_new, u_new, inside_k, _ = plane_guard(x_new, u_new, flat_j)
+            inside = inside | inside_k
 
         p_wall, _ = marker_values(p)
 

@@ -74,3 +74,48 @@ def test_thin_spots_of_a_slab_and_a_thin_fin_on_a_block():
     scene = dataclasses.replace(base, bodies=(tank, jisph.Body(sliver, "sliver")), sensors=())
     with pytest.raises(ValueError, match="body 'sliver' holds no wall particle"):
         jisph.make_solver(scene)
+
+
+def test_the_curved_guard_does_not_push_a_particle_into_the_floor_in_a_crease():
+    """A disc seated 10 mm into the floor (the bunny's base is seated so too): in the crease between
+    them the disc's outward normal points down. A particle 0.5 mm above the floor and 0.5 mm from the
+    disc is within the curved guard's 0.1 dx margin and is pushed out along that normal, which took a
+    particle of the 3-D bunny run 1.4 mm into the floor; the flat walls' planes are applied again
+    after that push, so it ends on or above the floor and outside the disc."""
+    import dataclasses
+
+    from jisph.geometry import Sphere
+    from jisph.scene import Body
+
+    dx, R, seat = 0.02, 0.06, 0.01
+    base = jisph.scenes.hydrostatic_tank(dim=2, dx=dx, depth=0.1, width=0.5)
+    disc = Sphere((0.25, R - seat), R)
+    bodies = base.bodies + (Body(disc, "disc"),)
+    x0 = 0.25 + np.sqrt(R**2 - (R - seat) ** 2)  # where the disc meets the floor
+    # 0.5 mm above the floor, 0.5 mm outside the disc: on the circle of radius R + 0.5 mm
+    y = 0.0005
+    xp = 0.25 + np.sqrt((R + 0.0005) ** 2 - (y - (R - seat)) ** 2)
+    assert xp > x0
+    x = np.array([[xp, y], [xp + dx, y], [xp + 2 * dx, y]])
+    scene = dataclasses.replace(base, bodies=bodies, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=np.zeros(3), sensors=())
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    state, _ = jisph.simulate(solver, solver.init(params), params, 1, chunk=1, snapshot_every=0)
+    xn = np.asarray(state.x, float)
+    assert disc.distance(xn[:1])[0][0] > -1e-6, disc.distance(xn[:1])[0]  # not into the disc
+    assert xn[0, 1] > -1e-6, xn[0]  # nor into the floor (before: y = -0.7 mm)
+
+
+def test_a_particle_behind_both_walls_of_a_tank_corner_is_put_back_inside():
+    """One pass of the wall guard puts a particle back through the plane it is deepest behind; in a
+    concave corner it can be behind two (the 3-D bunny run: 10 um inside the tank at a vertical edge,
+    left behind the shallower wall). The flat walls' planes are applied again (dim - 1 more passes)."""
+    import dataclasses
+
+    base = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.1, width=0.4)
+    x = np.array([[-0.0002, -0.0006], [0.3, 0.05], [0.3, 0.07]])  # 0.2 mm behind the side wall, 0.6 mm below the floor
+    scene = dataclasses.replace(base, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=np.zeros(3), sensors=())
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    state, _ = jisph.simulate(solver, solver.init(params), params, 1, chunk=1, snapshot_every=0)
+    assert np.min(fluid_clearance(scene.shapes, np.asarray(state.x[:1], float))) > -1e-6, state.x[0]
