@@ -691,10 +691,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # into a flat solid: in the crease between the bunny's overhanging base and the floor its
         # outward normal points down, and a particle 1.9 mm from the bunny was pushed 1.4 mm into the
         # floor (3-D drop, t = 0.41 s). So the flat solids' planes are applied dim - 1 times more.
-        flat_j = is_wall_j & ~ops.gather(curved_w, idx_wall_local)
-        for _ in range(dim - 1):
-            x_new, u_new, inside_k, _ = plane_guard(x_new, u_new, flat_j)
-            inside = inside | inside_k
+        if config.wall_guard:
+            flat_j = is_wall_j & ~ops.gather(curved_w, idx_wall_local)
+            for _ in range(dim - 1):
+                x_new, u_new, inside_k, _ = plane_guard(x_new, u_new, flat_j)
+                inside = inside | inside_k
 
         p_wall, _ = marker_values(p)
 
