@@ -424,9 +424,15 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # -rho0 g dz and floated (a lone particle thrown up a wall at 2 m/s, dx 20 mm: 1.13 m/s after
         # 0.15 s against 0.53 in free fall; in the 3-D bunny run sheets climbed the tank walls to 2.3 m;
         # tests/test_free_surface.py).
+        # A slow row of a water body (rho/rho_lat >= 0.5 over fluid and wet walls: the waterline of
+        # still water, not spray) keeps the full offset at dry markers too: the dry wall particles
+        # above a still tank's corner carry the hydrostatic field its gradient needs (Neumann part
+        # alone: the 10 mm tank with h/dx 1.0 drifted to 0.09 m/s in 2 s, the 10 s tanks to 0.35
+        # m/s in 2-D and 0.49 m/s in 3-D, against 1e-5 to 9e-3 m/s with the full offset).
         dry_pair_m = ops.gather(dry_m, idx_wall_local)
         hydro_normal = rho0 * jnp.sum((g_j - aw_pair) * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)
-        hydro_elim = jnp.where(dry_pair_m, hydro_normal, hydro)
+        water_body_pair = ~fast & (ratio_wet >= 0.5)[:, None]
+        hydro_elim = jnp.where(dry_pair_m & ~water_body_pair, hydro_normal, hydro)
         # The same extrapolation from a fast free-surface particle (spray, a sheet running up a wall:
         # its pressure is the surface value, not a hydrostatic field) into a wet marker: only the
         # Neumann part. Slow surface rows keep the full offset (a still tank's waterline: with the
