@@ -52,3 +52,17 @@ def test_h_above_the_supported_range_is_rejected_naming_the_range():
         jisph.make_solver(sc, jisph.Config(), jisph.default_params(sc, h_over_dx=1.7))
     with pytest.raises(ValueError, match=r"Config\.h_over_dx_max = 2\.0 outside the supported range \[1\.0, 1\.6\]"):
         jisph.Config(h_over_dx_max=2.0)
+
+
+def test_a_10_mm_tank_with_h_1_dx_stays_still_at_its_waterline():
+    """Still water (dx 10 mm, h/dx 1.0) for 2 s: the largest speed over the last 20 % stays below 1e-3
+    m/s (measured 7.4e-6). The dry wall particles above the waterline must carry the hydrostatic
+    offset for slow rows of the water body: with the Neumann part alone there (the spray rule applied
+    to every dry marker) it drifted to 0.09 m/s."""
+    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.01)
+    params = jisph.default_params(scene, h_over_dx=1.0)
+    solver = jisph.make_solver(scene, jisph.Config(), params)
+    n = int(math.ceil(2.0 / solver.dt / 25)) * 25
+    _, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=25, snapshot_every=0)
+    t, speed = hist.array("t"), hist.array("max_speed")
+    assert float(speed[t >= 0.8 * t[-1]].max()) < 1e-3
