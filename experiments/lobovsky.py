@@ -5,6 +5,8 @@
     python experiments/lobovsky.py --fast               # twice the time step, one pressure solve per step
     python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15
                                  # gate removed, SPS turbulence: sensor 2 in the band 55 % (docs/results.md)
+    python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15 --realisations 4
+                                 # the same, four realisations: each metric's mean, std and range
     python experiments/lobovsky.py --paper3d --dx 0.02  # seed paper §3.2: 3-D, H = 600 mm
 
 2-D H = 300 mm: prints for each sensor the first-impact arrival t*, first peak p* and impulse
@@ -12,6 +14,11 @@
 (sensors 2 and 4), and the fraction of t* in [2.4, 7] where sensor 2 (smoothed over 0.02 t*) lies in the
 experimental 2.5-97.5 % band. Also: NaN, particles inside the tank walls, particle count, wall time.
 Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
+
+The flow is chaotic after the first impact: a change at round-off level moves sensor 4's arrival by
+0.1 t* and the band fraction by several points (docs/results.md). ``--realisations K`` runs K starts
+(the first unperturbed, the others with each initial position moved by up to JITTER dx) into
+OUT/realisation_k/ and writes each metric's mean, standard deviation and range to OUT/ensemble.json.
 
 Defaults (docs/results.md): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
 docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), and particle
@@ -22,6 +29,7 @@ collision (``--scene inelastic=0`` turns it off). At dx = 5 mm: arrivals +0.068 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -39,13 +47,17 @@ WINDOW = 0.5  # t* after arrival over which the first peak and impulse are taken
 SMOOTH = 0.02  # t* moving-average width before comparing with the band
 SOUND_SPEED = 60.0  # m/s, the default Params.sound_speed (WCSPH codes use 20-40 m/s for this case)
 SHIFTING = 0.1  # the default particle-shifting coefficient of the scene (D = SHIFTING h^2)
+JITTER = 1e-4  # --realisations: initial positions moved by up to this many dx (0.5 um at 5 mm)
 FAST = {"cfl": 0.4, "mvmrg_lagged": True, "mvmrg_sweeps": 0}  # --fast (docs/results.md, throughput)
 
 
 def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None,
-        params_overrides=None, scene_overrides=None):
+        params_overrides=None, scene_overrides=None, seed=0):
     scene = jisph.scenes.lobovsky_dam_break(dim=dim, dx=dx, water_height=H, gate_speed=gate_speed,
                                             **(scene_overrides or {}))
+    if seed:  # another realisation: the initial positions moved by at most JITTER dx (uniform, per axis)
+        rng = np.random.default_rng(seed)
+        scene = dataclasses.replace(scene, fluid_x=scene.fluid_x + JITTER * dx * rng.uniform(-1, 1, scene.fluid_x.shape))
     params = jisph.default_params(scene, **(params_overrides or {}))
     config = jisph.Config(**{"h_over_dx_max": 1.4, **(config_overrides or {})})
     solver = jisph.make_solver(scene, config, params)
@@ -159,20 +171,61 @@ def main(argv=None):
                     help="jisph.scenes.lobovsky_dam_break arguments: nu, shifting (default 0.1), collision")
     ap.add_argument("--fast", action="store_true",
                     help=f"the speed preset: Config {FAST} (twice the time step, one pressure solve per step)")
+    ap.add_argument("--realisations", type=int, default=1,
+                    help="run this many realisations (the first unperturbed, the others with the initial positions "
+                         f"moved by up to {JITTER} dx) and print each metric's mean, std and range (ensemble.json)")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
-    gate = a.gate_speed if a.gate_speed > 0 else None
     import tomllib
 
     def parse(kvs):
         return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
 
     overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, **parse(a.params)}, {"shifting": SHIFTING, **parse(a.scene)}
-    scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, a.out, 1.87,
+    if a.realisations < 1:
+        ap.error(f"--realisations must be at least 1, got {a.realisations}")
+    if a.realisations == 1:
+        one_run(a, dim, H, overrides, p_over, s_over, a.out, seed=0)
+        return
+    rows = []
+    for seed in range(a.realisations):
+        out = os.path.join(a.out, f"realisation_{seed}")
+        os.makedirs(out, exist_ok=True)
+        print(f"--- realisation {seed}" + (" (the unperturbed start)" if seed == 0 else
+                                          f" (initial positions moved by up to {JITTER} dx, seed {seed})"), flush=True)
+        rows.append(one_run(a, dim, H, overrides, p_over, s_over, out, seed=seed))
+    ensemble(rows, a.out)
+
+
+ENSEMBLE_KEYS = (("sensor2", "arrival_error"), ("sensor2", "first_peak_error"), ("sensor2", "impulse_error"),
+                 ("sensor2", "band_fraction_2.4_7"), ("sensor2", "trace_rms"), ("sensor4", "arrival_error"),
+                 ("sensor4", "first_peak_error"))
+
+
+def ensemble(rows, out):
+    """Mean, standard deviation and range over the realisations of each sensor metric (the case is
+    chaotic after the first impact: one realisation is one sample)."""
+    table = {}
+    print(f"over {len(rows)} realisations (mean, std, min, max):")
+    for sensor, key in ENSEMBLE_KEYS:
+        v = np.array([r["sensors"].get(sensor, {}).get(key, np.nan) for r in rows], float)
+        table[f"{sensor}.{key}"] = dict(values=v.tolist(), mean=float(np.mean(v)), std=float(np.std(v, ddof=1)),
+                                        min=float(np.min(v)), max=float(np.max(v)))
+        t = table[f"{sensor}.{key}"]
+        print(f"  {sensor} {key}: {t['mean']:+.3f} +- {t['std']:.3f}  [{t['min']:+.3f}, {t['max']:+.3f}]")
+    with open(os.path.join(out, "ensemble.json"), "w") as f:
+        json.dump(dict(realisations=len(rows), jitter_dx=JITTER, metrics=table,
+                       wall_s=[r["wall_s"] for r in rows]), f, indent=1)
+    print(f"wrote {out}/ensemble.json")
+
+
+def one_run(a, dim, H, overrides, p_over, s_over, out, seed):
+    gate = a.gate_speed if a.gate_speed > 0 else None
+    scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, out, 1.87,
                                                           config_overrides=overrides, params_overrides=p_over,
-                                                          scene_overrides=s_over)
-    res["config"], res["params"], res["scene"] = overrides, p_over, s_over
+                                                          scene_overrides=s_over, seed=seed)
+    res["config"], res["params"], res["scene"], res["seed"] = overrides, p_over, s_over, seed
     names = [s.name for s in scene.sensors]
     exp = None if a.paper3d else load_lobovsky(a.data)
     res["sensors"] = sensor_metrics(names, t_star, p_star, exp, min(7.0, a.t_end, res["t_end_reached"]), min(7.0, a.t_end))
@@ -190,9 +243,10 @@ def main(argv=None):
           f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
           f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step")
-    with open(os.path.join(a.out, "summary.json"), "w") as f:
+    with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(res, f, indent=1)
-    plot(a.out, scene, hist, t_star, p_star, names, exp, solver)
+    plot(out, scene, hist, t_star, p_star, names, exp, solver)
+    return res
 
 
 def plot(out, scene, hist, t_star, p_star, names, exp, solver):
