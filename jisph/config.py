@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 BOUNDARIES = ("mvmrg", "pseudo_neumann")
 WALL_VELOCITIES = ("slip", "no_slip")
-WALL_FLUX_VELOCITIES = ("marker", "row")
+WALL_FLUX_VELOCITIES = ("curved", "marker", "row")
 MARKER_INTERPOLATIONS = ("corrected", "plain")
 SURFACE_PRESSURES = ("half_layer", "half_layer_normal", "zero")
 NEGATIVE_PRESSURES = ("clamp", "keep")
@@ -81,9 +81,11 @@ class Config:
     ppe_hydrostatic_consistency: add rho0 g . sum_j a_ij x_ij to each PPE row, so that the hydrostatic
         field solves the discrete system wherever the support is not symmetric (walls off the grid,
         curved walls); False: the plain operator (docs/method.md step 4).
-    wall_flux_velocity: the normal velocity in the wall-flux term N_iw: ``"marker"`` (default) the
-        fluid velocity interpolated at the wall particle's marker, ``"row"`` the row's own velocity
-        (which pushes a particle along a curved wall; docs/method.md step 4).
+    wall_flux_velocity: the normal velocity in the wall-flux term N_iw: ``"marker"`` the fluid
+        velocity interpolated at the wall particle's marker, ``"row"`` the row's own velocity
+        (which pushes a particle along a curved wall), ``"curved"`` (default) the marker's at the wall
+        particles of curved solids (meshes, discs, balls) and the row's at flat walls (where the
+        marker's let the still tanks' surface drift; docs/method.md step 4).
     wall_gap_not_surface: a particle whose missing support is a gap (within 1.5 dx) to a wall that
         faces it is not a free-surface particle (docs/method.md step 2).
     ceiling_holds_surface: False (default): a wall facing along gravity (a lid, an overhang) does not
@@ -119,7 +121,7 @@ class Config:
     dtype: str = "float32"
     mvmrg_correction_gain: float | None = 1.0
     ppe_hydrostatic_consistency: bool = True
-    wall_flux_velocity: str = "marker"
+    wall_flux_velocity: str = "curved"
     wall_gap_not_surface: bool = True
     curved_wall_guard: bool = True
     ceiling_holds_surface: bool = False

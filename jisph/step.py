@@ -275,6 +275,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                      if config.curved_wall_guard and b.motion is None and isinstance(b.shape, (MeshSolid, Sphere))]
     curved_grids = [distance_grid(scene.bodies[i].shape, dx / 4, dx) for i in curved_bodies]
     curved_w = jnp.asarray(np.isin(walls.body, curved_bodies))  # wall particles of those solids
+    # the wall particles of every curved solid (meshes, discs, balls; moving or not): N_iw there
+    # uses the fluid velocity at the marker (Config.wall_flux_velocity = "curved")
+    curved_solid_w = jnp.asarray(np.isin(walls.body, [i for i, b in enumerate(scene.bodies)
+                                                       if isinstance(b.shape, (MeshSolid, Sphere))]))
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -484,17 +488,25 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # which steadies the still tanks (one-sided at every surface row, the incompatible tank's
         # corners moved at 0.41 m/s instead of 0.02; one-sided everywhere, the sloped tank 1.5 m/s)
         u_n = jnp.sum(ui_rel * n_pair, -1)
-        if config.wall_flux_velocity == "marker":
+        if config.wall_flux_velocity in ("marker", "curved"):
             # the fluid's normal velocity at each wall particle's marker (Shepard over the fluid
             # that sees it), not row i's velocity projected on every wall normal in its support: over
             # a curved wall a particle sliding along it has u_i . n_w > 0 ahead (the wall turns
             # away) and < 0 behind, so N_iw lowered the pressure ahead and raised it behind, a push
             # along its motion that grew (2-D disc in still water, dx 10 mm: 2 m/s within 1 s;
             # with the marker velocity 0.008 m/s at 1.5 s). Dry markers and fast surface pairs (spray
-            # by a wall, one-sided below) keep the row's own velocity.
+            # by a wall, one-sided below) keep the row's own velocity. By default ("curved") only
+            # the wall particles of curved solids (meshes, discs, balls) use the marker velocity:
+            # on flat walls every pair of a row has the same normal, so the push does not arise,
+            # and the row's own velocity damps the still tanks' surface modes that the smoother
+            # marker velocity lets grow (10 s still tanks, marker velocity everywhere: 2-D dx 10
+            # mm 0.044 m/s, 3-D dx 20 mm 0.52 m/s; "curved": 0.014 and 0.013).
             u_mk = to_walls(w_m[..., None] * u[:, None, :]) / compl_safe[:, None]
             un_mk = ops.gather(jnp.sum((u_mk - uw) * nw, -1), idx_wall_local)
-            u_n = jnp.where(dry_pair_m | fast_surface_pair, u_n, un_mk)
+            use_mk = ~(dry_pair_m | fast_surface_pair)
+            if config.wall_flux_velocity == "curved":
+                use_mk = use_mk & ops.gather(curved_solid_w, idx_wall_local)
+            u_n = jnp.where(use_mk, un_mk, u_n)
         receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
         one_sided = receding | (surface[:, None] & fast) | ceiling_surface_pair
         u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
@@ -528,6 +540,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # rho0 g dx = 98 Pa, 4.5 m/s^2). Adding that term back makes p = p_surf + rho0 g.(x -
             # x_surface) an exact solution of the discrete system for any arrangement of particles
             # (1 Pa off, 0.008 m/s^2 there); a deferred correction with the known gradient rho0 g.
+            # Near the free surface the term lets the lattice tanks' surface modes grow slowly (10 s
+            # still tanks: 2-D dx 10 mm 0.014 m/s, 3-D dx 20 mm 0.013 m/s, both growing; without it
+            # in the support of surface rows 1.8e-5 and 0.008), but there it is also what keeps the
+            # hydrostatic state near a body close to the surface (the disc above at dx 20 mm, 3.5
+            # spacings under the surface: 1.0 rho0 g dx off without it), so it stays everywhere.
             m1 = jnp.sum(a_all[..., None] * pf.xij, axis=1)
             rhs_fixed = rhs_fixed + rho0 * jnp.sum(m1 * g_j, -1)
         # slight compressibility (Params.sound_speed; 0 when infinite): -lap p + p / (c dt)^2 = ... + p^n / (c dt)^2
