@@ -33,6 +33,7 @@ from jisph.geometry import body_clearance, inside_count
 from jisph.plotting import plot_run
 from jisph.run import RunFailed
 from jisph.scenefile import load_scene_file
+from jisph.sensors import wall_surface_pressure
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -89,15 +90,18 @@ def main():
     # that has not settled shows how far it is (at_rest says which). Once at the last snapshot, and
     # once on the mean over the snapshots of the last ``--average`` seconds (the pressure of settling
     # water, with the free surface's mean height)
-    bunny_cmp = bunny_cmp_mean = None
+    bunny_cmp = bunny_cmp_mean = bunny_cmp_stored = None
     if kind is not None:
         w = solver.walls
         sel = (w.body == 1) & (w.depth < 0.75 * scene.dx)
         surf = w.x[sel] + (w.depth[sel])[:, None] * w.normal[sel]
-        bunny_cmp = compare_hydrostatic(*bunny_pressure(last, sel, scene), surf, scene)
+        bunny_cmp = compare_hydrostatic(*bunny_pressure(last, sel, scene, w), surf, scene)
+        # the value stored at the wall particles, against rho g depth at the surface point (the
+        # reading of sessions before 20: off by rho g (d n_y) where the surface is not vertical)
+        bunny_cmp_stored = compare_hydrostatic(*bunny_pressure(last, sel, scene), surf, scene)
         # (not the initial snapshot: its wall pressures are not computed yet)
         window = [s for s in run["snapshots"] if s["t"] >= last["t"] - a.average - 1e-9 and s["t"] > 0]
-        got = [bunny_pressure(s, sel, scene) for s in window]
+        got = [bunny_pressure(s, sel, scene, w) for s in window]
         p_mean = np.mean([g[0] for g in got], axis=0)
         dry_any = np.any([g[0] == 0.0 for g in got], axis=0)
         p_mean[dry_any] = 0.0  # left out, as a dry marker
@@ -114,25 +118,32 @@ def main():
                dx=scene.dx, dt=solver.dt, steps=int(round(run["snapshots"][-1]["t"] / solver.dt)), wall_time_s=wall, resumed=a.resume,
                t_end=float(run["snapshots"][-1]["t"]), inside_solid=n_inside, deepest_inside_solid_m=worst, count_conserved=all(c == n_f for c in counts),
                finite=finite, at_rest=rest, max_speed_end=float(np.max(speed)), p99_speed_end=float(np.percentile(speed, 99)),
-               bunny_pressure=bunny_cmp, bunny_pressure_mean=bunny_cmp_mean, pngs=written, mesh_repairs=scene.info.get("mesh_repairs"))
+               bunny_pressure=bunny_cmp, bunny_pressure_mean=bunny_cmp_mean,
+               bunny_pressure_stored_wall_value=bunny_cmp_stored, pngs=written, mesh_repairs=scene.info.get("mesh_repairs"))
     print(json.dumps(res, indent=1))
     res["energy"] = energy  # in the file only
     with open(os.path.join(a.out, "summary_check.json" if a.check_only else "summary.json"), "w") as f:
         json.dump(res, f, indent=1)
 
 
-def bunny_pressure(snap, sel, scene):
-    """The marker pressures of the wall particles ``sel`` at a snapshot (0 = dry) and the free
-    surface's height: the median over columns of dx x dx (x, z) of the top fluid particle's height,
-    plus dx/2 (the physical surface lies dx/2 above the top particle centres, as the Dirichlet value
-    says); a high percentile of all heights picked the bumps of a ragged surface and drops left under
-    the lid (1 cm high, 5 % at the bunny's depth)."""
+def bunny_pressure(snap, sel, scene, walls=None):
+    """The pressures on the surface of the wall particles ``sel`` at a snapshot (0 = dry) and the
+    free surface's height. The snapshot's wall pressure is the marker value carried to the wall
+    particle, inside the bunny (up to 0.75 dx); with ``walls`` (the solver's) it is carried back to
+    the particle's surface point (jisph.sensors.wall_surface_pressure; the bunny is at rest, so
+    g - a_w = g), without them it is returned as stored. The free surface: the median over columns of
+    dx x dx (x, z) of the top fluid particle's height, plus dx/2 (the physical surface lies dx/2 above
+    the top particle centres, as the Dirichlet value says); a high percentile of all heights picked
+    the bumps of a ragged surface and drops left under the lid (1 cm high, 5 % at the bunny's depth)."""
     x = snap["x"][snap["kind"] == 0]
     cols = np.floor(x[:, [0, 2]] / scene.dx).astype(int)
     _, col = np.unique(cols, axis=0, return_inverse=True)
     tops = np.full(col.max() + 1, -np.inf)
     np.maximum.at(tops, col.ravel(), x[:, 1])
-    return snap["p"][snap["kind"] == 1][sel], float(np.median(tops)) + 0.5 * scene.dx
+    pw = snap["p"][snap["kind"] == 1][sel]
+    if walls is not None:
+        pw = wall_surface_pressure(pw, walls.depth[sel], walls.normal[sel], scene.rho0, scene.gravity)
+    return pw, float(np.median(tops)) + 0.5 * scene.dx
 
 
 def compare_hydrostatic(pw, free, surf, scene):

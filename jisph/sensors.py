@@ -105,3 +105,23 @@ def sensor_pressures(sample_points, owner, n_sensors, x, p, kernel, h, volume, r
     tot = jnp.zeros((n_sensors,), vals.dtype).at[owner].add(vals)
     cnt = jnp.zeros((n_sensors,), vals.dtype).at[owner].add(1.0)
     return tot / cnt
+
+
+def wall_surface_pressure(p_wall, depth, normal, rho0, accel):
+    """The pressure at each wall particle's surface point X_s = X_w + d n (numpy, Pa).
+
+    ``State.p_wall`` holds the markers' values carried to the wall particle itself, inside the solid
+    (both marker interpolations add rho0 (g - a_w).(X_w - X_marker) to what they read in the
+    fluid), which is what the pressure gradient needs. The pressure *on the surface* is that value
+    carried back along the same offset: p(X_s) = p_w + rho0 (g - a_w).(X_s - X_w), with X_s - X_w =
+    depth * normal (``WallParticles.depth``, ``.normal``). ``accel`` = g - a_w, (dim,) or per wall
+    particle (n_w, dim). Dry markers (0) stay 0.
+
+    The difference matters wherever the surface is not vertical: a first-layer wall particle lies up
+    to 0.75 dx inside, and on the top of the 3-D bunny at rest (dx 20 mm) the stored values read
+    8-10 % above rho0 g depth at the surface point; carried to it, within 0.4 %.
+    """
+    p_wall = np.asarray(p_wall, float)
+    step = np.asarray(depth, float)[:, None] * np.asarray(normal, float)  # X_s - X_w
+    a = np.broadcast_to(np.asarray(accel, float), step.shape)
+    return np.where(p_wall == 0.0, 0.0, p_wall + rho0 * np.sum(a * step, axis=-1))

@@ -51,8 +51,9 @@ class State:
     """Particles and solver memory. Fluid arrays have length n_fluid; wall arrays n_wall.
 
     x, u: fluid positions (m) and velocities (m/s); p: fluid pressure (Pa, the last solution, used as
-    the warm start); p_wall: the wall pressure from the markers (Pa) after the last step; t: time (s);
-    step: step count; nbrs: the neighbour list (``jisph.neighbors``) of the fluid rows over [fluid, wall] points.
+    the warm start); p_wall: the wall pressure from the markers (Pa) after the last step, at each wall
+    particle's own position inside the solid (``jisph.sensors.wall_surface_pressure`` carries it to
+    the surface); t: time (s); step: step count; nbrs: the neighbour list (``jisph.neighbors``) of the fluid rows over [fluid, wall] points.
     """
 
     x: jnp.ndarray

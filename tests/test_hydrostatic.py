@@ -7,6 +7,7 @@ import pytest
 
 import jisph
 from jisph.geometry import fluid_clearance
+from jisph.sensors import wall_surface_pressure
 
 
 @pytest.fixture(scope="module")
@@ -114,20 +115,25 @@ def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure
 
 
 def test_still_water_around_a_curved_off_grid_body_stays_at_rest():
-    """The disc's wall pressure (its markers, on the surface) against rho g (depth), and the speed.
-    Before the wall-gap, hydrostatic-consistency and marker-velocity fixes (docs/method.md steps 2 and
-    4) this water reached 2 m/s within 1 s and the disc read 50-70 % below rho g depth."""
+    """The pressure on the disc's surface (its first-layer wall values carried to their surface points)
+    against rho g (depth below the water's surface at the end: the top particle + dx/2; the lattice
+    settles 2 mm in the first second), and the speed. Measured: median +0.06 %, 90th percentile
+    0.4 %. Before the wall-gap, hydrostatic-consistency and marker-velocity fixes (docs/method.md
+    steps 2 and 4) this water reached 2 m/s within 1 s and the disc read 50-70 % below rho g depth;
+    the values as stored (at the wall particles, inside the disc) against the initial surface read
+    -1.9 % and 3.6 %."""
     dx = 0.01
-    scene, solver, state, hist, top = _still_water_around_a_disc(dx, jisph.Config())
+    scene, solver, state, hist, _ = _still_water_around_a_disc(dx, jisph.Config())
     t = hist.array("t")
     assert hist.array("max_speed")[t > 0.5].max() < 0.05
     w = solver.walls
     sel = (w.body == 1) & (w.depth < 0.75 * dx)
     surf = w.x[sel] + w.depth[sel][:, None] * w.normal[sel]
+    top = float(np.asarray(state.x)[:, 1].max()) + 0.5 * dx
     depth = top - surf[:, 1]
-    p = np.asarray(state.p_wall)[sel]
+    p = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0, scene.gravity)
     rel = (p - scene.rho0 * 9.81 * depth) / (scene.rho0 * 9.81 * depth)
-    assert abs(np.median(rel)) < 0.03 and np.percentile(np.abs(rel), 90) < 0.06
+    assert abs(np.median(rel)) < 0.01 and np.percentile(np.abs(rel), 90) < 0.015
     for snap in hist.snapshots:
         assert np.all(fluid_clearance(scene.shapes, snap["x"]) > -1e-6)
 

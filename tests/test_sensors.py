@@ -120,3 +120,18 @@ def test_a_sensor_off_the_walls_or_facing_the_solid_is_rejected_by_name():
         with pytest.raises(ValueError, match=f"sensor '{s.name}'.*{msg}"):
             jisph.make_solver(dataclasses.replace(tank, sensors=(s,)))
     jisph.make_solver(dataclasses.replace(tank, sensors=(Sensor("left", (0.0, 0.1), (1.0, 0.0)),)))
+
+
+def test_wall_surface_pressure_carries_the_stored_value_to_the_surface_point():
+    """The stored wall value lives at the wall particle, d inside the solid; on a floor (n up) the
+    surface point is d higher and its hydrostatic pressure rho0 g d lower, on a ceiling d lower and
+    rho0 g d higher, on a vertical wall the same; with a = g (free fall) nothing changes. Dry stays 0."""
+    from jisph.sensors import wall_surface_pressure
+
+    g = np.array([0.0, -9.81])
+    normal = np.array([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [0.0, 1.0]])
+    depth = np.array([0.005, 0.005, 0.005, 0.005])
+    p = np.array([1000.0, 1000.0, 1000.0, 0.0])
+    out = wall_surface_pressure(p, depth, normal, 1000.0, g)
+    np.testing.assert_allclose(out, [1000.0 - 9.81 * 5, 1000.0 + 9.81 * 5, 1000.0, 0.0])
+    np.testing.assert_allclose(wall_surface_pressure(p, depth, normal, 1000.0, np.zeros((4, 2))), p)
