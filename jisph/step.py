@@ -277,8 +277,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     curved_w = jnp.asarray(np.isin(walls.body, curved_bodies))  # wall particles of those solids
     # the wall particles of every curved solid (meshes, discs, balls; moving or not): N_iw there
     # uses the fluid velocity at the marker (Config.wall_flux_velocity = "curved")
-    curved_solid_w = jnp.asarray(np.isin(walls.body, [i for i, b in enumerate(scene.bodies)
-                                                       if isinstance(b.shape, (MeshSolid, Sphere))]))
+    curved_solid = np.isin(walls.body, [i for i, b in enumerate(scene.bodies)
+                                        if isinstance(b.shape, (MeshSolid, Sphere))])
+    curved_solid_w = jnp.asarray(curved_solid)
+    # settled here: without curved solids "curved" is "row", and the marker velocity is not computed
+    marker_flux = config.wall_flux_velocity == "marker" or (config.wall_flux_velocity == "curved"
+                                                            and bool(curved_solid.any()))
     body = jnp.asarray(walls.body)
     vol_w = jnp.asarray(walls.volume, dtype)
     moving = [b.motion for b in scene.bodies]
@@ -488,7 +492,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # which steadies the still tanks (one-sided at every surface row, the incompatible tank's
         # corners moved at 0.41 m/s instead of 0.02; one-sided everywhere, the sloped tank 1.5 m/s)
         u_n = jnp.sum(ui_rel * n_pair, -1)
-        if config.wall_flux_velocity in ("marker", "curved"):
+        if marker_flux:
             # the fluid's normal velocity at each wall particle's marker (Shepard over the fluid
             # that sees it), not row i's velocity projected on every wall normal in its support: over
             # a curved wall a particle sliding along it has u_i . n_w > 0 ahead (the wall turns
