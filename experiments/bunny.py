@@ -12,8 +12,8 @@ snapshot: fluid particles inside any solid (exact signed distance to the tank, t
 the gates at their positions), the particle count, non-finite values. At the end the pressure on the
 bunny's surface (its first-layer wall particles' values carried from the wall particle to its surface
 point, jisph.sensors.wall_surface_pressure) is compared with rho g (depth below the free surface),
-with its spread at equal depth (the p10-p90 range of the relative error in bins of dx/2 of depth), at the last snapshot and on the mean pressure of the snapshots of the last second
-(``--average``); ``at_rest`` says whether the water has come to rest (largest speed < 0.05 m/s):
+with its spread at equal depth (the p10-p90 range of the relative error in bins of dx/2 of depth),
+at the last snapshot and on the mean pressure of the snapshots of the last second (``--average``); ``at_rest`` says whether the water has come to rest (largest speed < 0.05 m/s):
 without it the comparison is only a progress report. The kinetic and mechanical energy of every
 snapshot go into the summary file.
 Writes results/bunny/summary.json beside the run directory (--check-only: summary_check.json).
