@@ -267,19 +267,17 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     surface_offset = dw[:, None] * nw  # wall particle -> its surface point
     surface_points = xw0 + surface_offset  # at rest (moving bodies add their offset)
     reach_lo, reach_hi = (jnp.asarray(r, dtype) for r in guard_reach(scene, walls, dx))  # wall guard
-    # curved solids at rest (meshes, discs, balls): their exact signed distance on a grid of dx/4,
-    # for the second wall guard (step 6b)
     from .mesh import MeshSolid
 
-    curved_bodies = [i for i, b in enumerate(scene.bodies)
-                     if config.curved_wall_guard and b.motion is None and isinstance(b.shape, (MeshSolid, Sphere))]
+    # curved solids (meshes, discs, balls; moving or not): N_iw at their wall particles uses the
+    # fluid velocity at the marker (Config.wall_flux_velocity = "curved")
+    curved_all = [i for i, b in enumerate(scene.bodies) if isinstance(b.shape, (MeshSolid, Sphere))]
+    curved_solid = np.isin(walls.body, curved_all)
+    curved_solid_w = jnp.asarray(curved_solid)
+    # those at rest: their exact signed distance on a grid of dx/4, for the second wall guard (step 6b)
+    curved_bodies = [i for i in curved_all if config.curved_wall_guard and scene.bodies[i].motion is None]
     curved_grids = [distance_grid(scene.bodies[i].shape, dx / 4, dx) for i in curved_bodies]
     curved_w = jnp.asarray(np.isin(walls.body, curved_bodies))  # wall particles of those solids
-    # the wall particles of every curved solid (meshes, discs, balls; moving or not): N_iw there
-    # uses the fluid velocity at the marker (Config.wall_flux_velocity = "curved")
-    curved_solid = np.isin(walls.body, [i for i, b in enumerate(scene.bodies)
-                                        if isinstance(b.shape, (MeshSolid, Sphere))])
-    curved_solid_w = jnp.asarray(curved_solid)
     # settled here: without curved solids "curved" is "row", and the marker velocity is not computed
     marker_flux = config.wall_flux_velocity == "marker" or (config.wall_flux_velocity == "curved"
                                                             and bool(curved_solid.any()))
