@@ -68,7 +68,11 @@ class Config:
         docs/method.md); hydrostatic pressures are positive, so still water is unaffected.
     max_gradient_gain: the renormalisation matrix of the gradient amplifies no direction more than this
         (singular values of the moment matrix floored at its inverse; None: no bound, only isolated
-        particles fall back to the identity).
+        particles fall back to the identity). A full support has singular values 1 and a flat free
+        surface about 1/2, so the default 3 leaves them exact and bounds only sparse rows (a convex
+        corner of the water, spray, a particle passing a solid's corner): unbounded, a particle falling
+        past the 5 mm plate's corner with one fluid neighbour was kicked by (-3.4, -1.6) m/s in one
+        step (docs/results.md, stability).
     wall_guard: put a fluid particle that ends a step inside a wall particle's cell, behind its surface,
         back on the surface and remove its approach velocity (counted per step in
         ``Diagnostics.wall_corrections``); False only reports the depth (``Diagnostics.penetration``).
@@ -111,7 +115,7 @@ class Config:
     surface_div_r_alone: float | None = None
     surface_pressure: str = "half_layer"
     negative_pressure: str = "clamp"
-    max_gradient_gain: float | None = None
+    max_gradient_gain: float | None = 3.0
     wall_guard: bool = True
     h_over_dx_max: float = 1.6
     cfl: float = 0.2
