@@ -55,11 +55,13 @@ def _timed(fn, *args, repeat=3):
 def _warm_state(solver, params, n_warm):
     state = solver.init(params)
     run = make_chunk(solver.step, n_warm)
+    tries = 0
     while True:
         new, diag = run(state, params)
         if not bool(np.any(np.asarray(diag.overflow))):
             return jax.block_until_ready(new)
-        state = solver.reallocate(state, params, 16)
+        tries += 1
+        state = solver.reallocate(state, params, 2**tries)  # as jisph.simulate does
 
 
 def _time_chunk(solver, params, state, n_steps):
@@ -117,7 +119,8 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
                dt=solver.dt, warmup_s=t_build, step_ms=1e3 * t_step, cg_per_step=cg,
                particle_steps_per_s=n_total / t_step, pairs=pairs, pair_interactions_per_s=pairs / t_step,
                floor_ms=1e3 * (t_nb + t_k), neighbour_rebuild_ms=1e3 * t_nb, k_matvec_ms=1e3 * t_k,
-               step_over_floor=t_step / (t_nb + t_k))
+               step_over_floor=t_step / (t_nb + t_k), row_slots=int(state.nbrs.idx.shape[1]),
+               listed_per_row=float(jnp.mean(jnp.sum(state.nbrs.idx[:scene.n_fluid] < n_total, axis=1))))
     if breakdown:
         one, _ = _time_chunk(jisph.make_solver(scene, config.replace(cg_maxiter=1), params), params, state, n_steps)
         row.update(step_1cg_ms=1e3 * one)
@@ -139,11 +142,16 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20, help="steps in the timed chunk")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the 1-CG-iteration timing")
     ap.add_argument("--jacobi", action="store_true", help="also time the Jacobi preconditioner (slow at large N)")
+    ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="jisph.Config fields, e.g. neighbor_capacity=1.3 (values read as TOML)")
     ap.add_argument("--out", default="results/benchmark")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     # the dam break as experiments/lobovsky.py runs it (neighbour cutoff for h/dx <= 1.4)
-    config = jisph.Config(h_over_dx_max=1.4)
+    import tomllib
+
+    config = jisph.Config(h_over_dx_max=1.4).replace(
+        **{k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)})
     rows = []
     cases = [(lambda dx: jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), FULL_2D if a.full else QUICK_2D),
              (lambda dx: jisph.scenes.hydrostatic_tank(dim=3, dx=dx, depth=0.2, width=0.4, breadth=0.2),
@@ -167,7 +175,7 @@ def main(argv=None):
         w.writeheader()
         w.writerows(rows)
     show = ["case", "dim", "dx", "n_total", "step_ms", "cg_per_step", "particle_steps_per_s", "pair_interactions_per_s",
-            "floor_ms", "step_over_floor", "step_1cg_ms", "step_jacobi_ms", "cg_per_step_jacobi", "sim_s_per_wall_s"]
+            "floor_ms", "step_over_floor", "row_slots", "listed_per_row", "step_1cg_ms", "step_jacobi_ms", "cg_per_step_jacobi", "sim_s_per_wall_s"]
     with open(os.path.join(a.out, "benchmark.md"), "w") as f:
         f.write("| " + " | ".join(show) + " |\n|" + "---|" * len(show) + "\n")
         for r in rows:

@@ -79,7 +79,11 @@ class Config:
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
-    skin: neighbour-list skin in units of dx. dry_threshold: a marker whose kernel completeness is
+    skin: neighbour-list skin in units of dx. neighbor_capacity: a row of the neighbour list has room
+        for this many times the most neighbours any row has when the list is allocated (and a cell of
+        its grid for this many times the fullest cell); on overflow the run loop re-allocates and
+        redoes the chunk. Every pair pass of the step runs over the row width, so room costs time
+        (1.3: 47 slots at the 3.5 mm dam break for 36 listed). dry_threshold: a marker whose kernel completeness is
         below this is dry (wall pressure 0, or per-pair elimination under MVMRG).
     dtype: "float32" (default, fast) or "float64" (gradient checks; needs jax x64 enabled).
     ppe_hydrostatic_consistency: add rho0 g . sum_j a_ij x_ij to each PPE row, so that the hydrostatic
@@ -121,6 +125,7 @@ class Config:
     cfl: float = 0.2
     dt: float | None = None
     skin: float = 0.5
+    neighbor_capacity: float = 1.1
     dry_threshold: float = 0.1
     dtype: str = "float32"
     mvmrg_correction_gain: float | None = 1.0
@@ -164,6 +169,8 @@ class Config:
             raise ValueError(f"Config.cfl must be in (0, 0.5] (the stability limit of the time step), got {self.cfl}")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"Config.dt must be positive, got {self.dt}")
+        if not self.neighbor_capacity >= 1.0:
+            raise ValueError(f"Config.neighbor_capacity must be >= 1, got {self.neighbor_capacity}")
         if not self.skin > 0:
             raise ValueError(f"Config.skin must be positive, got {self.skin}")
 

@@ -149,12 +149,13 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
     while k < n_chunks:
         new, diag = make_chunk(solver.step, sizes[k])(state, params)
         if bool(jnp.any(diag.overflow)):
-            # redo the chunk from its start with a larger list; the capacity doubles each time it
-            # is not enough (the chunk may crowd particles more than its start state shows)
+            # redo the chunk from its start with a larger list: the most neighbours now times
+            # Config.neighbor_capacity plus 2, 4, 8, ... slots, doubling each time it is not enough
+            # (the chunk may crowd particles more than its start state shows)
             tries += 1
             if tries > 12:
                 raise RunFailed("neighbour list keeps overflowing after 12 re-allocations", hist, state)
-            state = solver.reallocate(state, params, extra_capacity=8 * 2 ** (tries - 1))
+            state = solver.reallocate(state, params, extra_capacity=2 ** tries)
             hist.reallocations += 1
             continue
         tries = 0

@@ -256,7 +256,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
     cutoff = kernel.support * config.h_over_dx_max * dx
     skin = config.skin * dx
-    search = make_neighbor_search(dlo, dhi, cutoff, skin, n_rows=n_f)  # rows for the fluid only
+    search = make_neighbor_search(dlo, dhi, cutoff, skin, capacity_multiplier=config.neighbor_capacity,
+                                  n_rows=n_f)  # rows for the fluid only
     # background cells of the multigrid preconditioner: a pair joins neighbouring cells only
     grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.preconditioner == "multigrid" else None
     offsets = jnp.asarray(_lattice_offsets(dim, int(math.ceil(kernel.support * config.h_over_dx_max)) + 1) * dx, dtype)
