@@ -18,7 +18,9 @@ Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
 The flow is chaotic after the first impact: a change at round-off level moves sensor 4's arrival by
 0.1 t* and the band fraction by several points (docs/results.md). ``--realisations K`` runs K starts
 (the first unperturbed, the others with each initial position moved by up to JITTER dx) into
-OUT/realisation_k/ and writes each metric's mean, standard deviation and range to OUT/ensemble.json.
+OUT/realisation_k/ and writes each metric's mean, standard deviation and range to OUT/ensemble.json;
+``--first-realisation N`` numbers them from seed N, so that processes run side by side (or later)
+extend one ensemble: it is taken over every OUT/realisation_*/ with the same settings.
 
 Defaults (docs/results.md): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
 docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), and particle
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import glob
 import json
 import math
 import os
@@ -174,6 +177,9 @@ def main(argv=None):
     ap.add_argument("--realisations", type=int, default=1,
                     help="run this many realisations (the first unperturbed, the others with the initial positions "
                          f"moved by up to {JITTER} dx) and print each metric's mean, std and range (ensemble.json)")
+    ap.add_argument("--first-realisation", type=int, default=0,
+                    help="number the realisations from this seed (extends an ensemble in the same --out: the "
+                         "ensemble is taken over every realisation_*/summary.json found there)")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
@@ -185,17 +191,18 @@ def main(argv=None):
     overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, **parse(a.params)}, {"shifting": SHIFTING, **parse(a.scene)}
     if a.realisations < 1:
         ap.error(f"--realisations must be at least 1, got {a.realisations}")
-    if a.realisations == 1:
+    if a.first_realisation < 0:
+        ap.error(f"--first-realisation must be >= 0, got {a.first_realisation}")
+    if a.realisations == 1 and a.first_realisation == 0:
         one_run(a, dim, H, overrides, p_over, s_over, a.out, seed=0)
         return
-    rows = []
-    for seed in range(a.realisations):
+    for seed in range(a.first_realisation, a.first_realisation + a.realisations):
         out = os.path.join(a.out, f"realisation_{seed}")
         os.makedirs(out, exist_ok=True)
         print(f"--- realisation {seed}" + (" (the unperturbed start)" if seed == 0 else
                                           f" (initial positions moved by up to {JITTER} dx, seed {seed})"), flush=True)
-        rows.append(one_run(a, dim, H, overrides, p_over, s_over, out, seed=seed))
-    ensemble(rows, a.out)
+        one_run(a, dim, H, overrides, p_over, s_over, out, seed=seed)
+    ensemble(a.out)
 
 
 ENSEMBLE_KEYS = (("sensor2", "arrival_error"), ("sensor2", "first_peak_error"), ("sensor2", "impulse_error"),
@@ -203,11 +210,18 @@ ENSEMBLE_KEYS = (("sensor2", "arrival_error"), ("sensor2", "first_peak_error"), 
                  ("sensor4", "first_peak_error"))
 
 
-def ensemble(rows, out):
-    """Mean, standard deviation and range over the realisations of each sensor metric (the case is
-    chaotic after the first impact: one realisation is one sample)."""
+def ensemble(out):
+    """Mean, standard deviation and range over the realisations found in ``out`` (realisation_*/
+    summary.json) of each sensor metric (the case is chaotic after the first impact: one realisation
+    is one sample). Runs with other settings must not share ``out``: their config is checked."""
+    paths = sorted(glob.glob(os.path.join(out, "realisation_*", "summary.json")),
+                   key=lambda q: int(q.split("realisation_")[-1].split(os.sep)[0]))
+    rows = [json.load(open(q)) for q in paths]
+    settings = {json.dumps([r.get("config"), r.get("params"), r.get("scene"), r.get("dx")], sort_keys=True) for r in rows}
+    if len(settings) > 1:
+        raise SystemExit(f"{out}: the realisations there were run with different settings; use another --out")
     table = {}
-    print(f"over {len(rows)} realisations (mean, std, min, max):")
+    print(f"over {len(rows)} realisations, seeds {[r.get('seed') for r in rows]} (mean, std, min, max):")
     for sensor, key in ENSEMBLE_KEYS:
         v = np.array([r["sensors"].get(sensor, {}).get(key, np.nan) for r in rows], float)
         table[f"{sensor}.{key}"] = dict(values=v.tolist(), mean=float(np.mean(v)), std=float(np.std(v, ddof=1)),
@@ -215,7 +229,7 @@ def ensemble(rows, out):
         t = table[f"{sensor}.{key}"]
         print(f"  {sensor} {key}: {t['mean']:+.3f} +- {t['std']:.3f}  [{t['min']:+.3f}, {t['max']:+.3f}]")
     with open(os.path.join(out, "ensemble.json"), "w") as f:
-        json.dump(dict(realisations=len(rows), jitter_dx=JITTER, metrics=table,
+        json.dump(dict(realisations=len(rows), seeds=[r.get("seed") for r in rows], jitter_dx=JITTER, metrics=table,
                        wall_s=[r["wall_s"] for r in rows]), f, indent=1)
     print(f"wrote {out}/ensemble.json")
 
