@@ -79,12 +79,14 @@ class Config:
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale), or the value given.
-    skin: neighbour-list skin in units of dx. neighbor_capacity: a row of the neighbour list has room
-        for this many times the most neighbours any row has when the list is allocated (and a cell of
-        its grid for this many times the fullest cell); on overflow the run loop re-allocates and
-        redoes the chunk. Every pair pass of the step runs over the row width, so room costs time
-        (1.3: 47 slots at the 3.5 mm dam break for 36 listed). dry_threshold: a marker whose kernel completeness is
-        below this is dry (wall pressure 0, or per-pair elimination under MVMRG).
+    skin: neighbour-list skin in units of dx.
+    neighbor_capacity: a row of the neighbour list has room for this many times the most neighbours
+        any row has when the list is allocated (a cell of its grid likewise); on overflow the run
+        loop re-allocates and redoes the chunk. Every pair pass of the step runs over the row width,
+        so room costs time: 1.3 gave 47 slots at the 3.5 mm dam break for 36 listed per row, and the
+        5 mm dam break's step took 96 ms against 71 ms with 1.1 (docs/results.md, throughput).
+    dry_threshold: a marker whose kernel completeness is below this is dry (wall pressure 0, or
+        per-pair elimination under MVMRG).
     dtype: "float32" (default, fast) or "float64" (gradient checks; needs jax x64 enabled).
     ppe_hydrostatic_consistency: add rho0 g . sum_j a_ij x_ij to each PPE row, so that the hydrostatic
         field solves the discrete system wherever the support is not symmetric (walls off the grid,

@@ -127,6 +127,15 @@ def test_a_time_step_above_the_limit_is_rejected_and_a_courant_number_above_one_
         jisph.simulate(solver, st, params, 10, chunk=10, speed_limit=None)
 
 
+def test_config_rejects_a_neighbour_capacity_below_one_and_a_gradient_gain_below_one():
+    import pytest
+
+    with pytest.raises(ValueError, match=r"Config.neighbor_capacity must be >= 1, got 0.9"):
+        jisph.Config(neighbor_capacity=0.9)
+    with pytest.raises(ValueError, match=r"Config.max_gradient_gain must be >= 1 or None, got 0.5"):
+        jisph.Config(max_gradient_gain=0.5)
+
+
 def test_simulate_runs_exactly_the_steps_asked_for():
     """A run of 25 steps in chunks of 10 is 10 + 10 + 5 steps, not 30: a failure after the requested
     end (the 5 mm dam break was kicked at step 4059 of 4039) must not count against the run."""
