@@ -34,7 +34,7 @@ import numpy as np
 
 import jisph
 from jisph import operators as ops
-from jisph.run import make_chunk
+from jisph.run import extra_slots, make_chunk
 
 QUICK_2D = (0.01, 0.005, 0.0035)
 FULL_2D = (0.01, 0.005, 0.0035, 0.0025, 0.0015, 0.0011)
@@ -61,7 +61,7 @@ def _warm_state(solver, params, n_warm):
         if not bool(np.any(np.asarray(diag.overflow))):
             return jax.block_until_ready(new)
         tries += 1
-        state = solver.reallocate(state, params, 2**tries)  # as jisph.simulate does
+        state = solver.reallocate(state, params, extra_slots(state, tries))  # as jisph.simulate does
 
 
 def _time_chunk(solver, params, state, n_steps):

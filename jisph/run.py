@@ -9,6 +9,7 @@ good chunk.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -141,6 +142,12 @@ def _first_non_finite(solver, state, params, n):
     return np.zeros(0, int), np.asarray(s.x)
 
 
+def extra_slots(state, tries: int) -> int:
+    """Neighbour slots added beyond Config.neighbor_capacity x the most neighbours at the ``tries``-th
+    re-allocation in a row: a tenth of the list's present width (at least 4), doubling each try."""
+    return max(4, math.ceil(0.1 * int(state.nbrs.idx.shape[1]))) * 2 ** (tries - 1)
+
+
 def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0):
     n_chunks = len(sizes)
     k = 0
@@ -150,12 +157,13 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
         new, diag = make_chunk(solver.step, sizes[k])(state, params)
         if bool(jnp.any(diag.overflow)):
             # redo the chunk from its start with a larger list: the most neighbours now times
-            # Config.neighbor_capacity plus 2, 4, 8, ... slots, doubling each time it is not enough
-            # (the chunk may crowd particles more than its start state shows)
+            # Config.neighbor_capacity plus a tenth of the old width (at least 4 slots), doubling
+            # each time it is not enough (the chunk may crowd particles more than its start state
+            # shows; each try recompiles the chunk, so a 3-D splash must not creep up 2 slots at a time)
             tries += 1
             if tries > 12:
                 raise RunFailed("neighbour list keeps overflowing after 12 re-allocations", hist, state)
-            state = solver.reallocate(state, params, extra_capacity=2 ** tries)
+            state = solver.reallocate(state, params, extra_capacity=extra_slots(state, tries))
             hist.reallocations += 1
             continue
         tries = 0
