@@ -11,6 +11,7 @@ V_j is the volume of point j (m_j / rho_j, or dx^dim).
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -95,28 +96,110 @@ def position_divergence(p: Pairs, vj):
     return -jnp.sum(vj * jnp.sum(p.xij * p.gradw, axis=-1), axis=1)
 
 
+def small_det(b):
+    """Determinants of a batch of 2x2 or 3x3 matrices (closed form: LAPACK's batched LU costs about
+    1 us per 2x2 matrix on a CPU, 10-20 times the arithmetic)."""
+    if b.shape[-1] == 2:
+        return b[..., 0, 0] * b[..., 1, 1] - b[..., 0, 1] * b[..., 1, 0]
+    return (b[..., 0, 0] * (b[..., 1, 1] * b[..., 2, 2] - b[..., 1, 2] * b[..., 2, 1])
+            - b[..., 0, 1] * (b[..., 1, 0] * b[..., 2, 2] - b[..., 1, 2] * b[..., 2, 0])
+            + b[..., 0, 2] * (b[..., 1, 0] * b[..., 2, 1] - b[..., 1, 1] * b[..., 2, 0]))
+
+
+def small_inv(b):
+    """Inverses of a batch of non-singular 2x2 or 3x3 matrices: adjugate / determinant."""
+    det = small_det(b)
+    if b.shape[-1] == 2:
+        adj = jnp.stack([jnp.stack([b[..., 1, 1], -b[..., 0, 1]], -1),
+                         jnp.stack([-b[..., 1, 0], b[..., 0, 0]], -1)], -2)
+    else:
+        c = lambda i, j: b[..., i, j]  # noqa: E731
+        adj = jnp.stack([
+            jnp.stack([c(1, 1) * c(2, 2) - c(1, 2) * c(2, 1), c(0, 2) * c(2, 1) - c(0, 1) * c(2, 2),
+                       c(0, 1) * c(1, 2) - c(0, 2) * c(1, 1)], -1),
+            jnp.stack([c(1, 2) * c(2, 0) - c(1, 0) * c(2, 2), c(0, 0) * c(2, 2) - c(0, 2) * c(2, 0),
+                       c(0, 2) * c(1, 0) - c(0, 0) * c(1, 2)], -1),
+            jnp.stack([c(1, 0) * c(2, 1) - c(1, 1) * c(2, 0), c(0, 1) * c(2, 0) - c(0, 0) * c(2, 1),
+                       c(0, 0) * c(1, 1) - c(0, 1) * c(1, 0)], -1)], -2)
+    return adj / det[..., None, None]
+
+
+def symmetric_eigenvalues(b):
+    """Eigenvalues, descending, of a batch of symmetric 2x2 or 3x3 matrices (closed form; in 3-D the
+    trigonometric solution of the characteristic cubic, Smith 1961). Accurate to about sqrt(eps)
+    times the eigenvalues' spread where two of them nearly coincide."""
+    dim = b.shape[-1]
+    if dim == 2:
+        m = 0.5 * (b[..., 0, 0] + b[..., 1, 1])
+        d = jnp.sqrt((0.5 * (b[..., 0, 0] - b[..., 1, 1])) ** 2 + b[..., 0, 1] ** 2)
+        return jnp.stack([m + d, m - d], -1)
+    q = jnp.trace(b, axis1=-2, axis2=-1) / 3.0
+    off = b[..., 0, 1] ** 2 + b[..., 0, 2] ** 2 + b[..., 1, 2] ** 2
+    diag = (b[..., 0, 0] - q) ** 2 + (b[..., 1, 1] - q) ** 2 + (b[..., 2, 2] - q) ** 2
+    p = jnp.sqrt((diag + 2.0 * off) / 6.0)
+    p_safe = jnp.where(p > 0, p, 1.0)  # an isotropic matrix: all three equal q
+    bb = (b - q[..., None, None] * jnp.eye(3, dtype=b.dtype)) / p_safe[..., None, None]
+    r = jnp.clip(0.5 * small_det(bb), -1.0, 1.0)
+    phi = jnp.arccos(r) / 3.0
+    l1 = q + 2.0 * p * jnp.cos(phi)
+    l3 = q + 2.0 * p * jnp.cos(phi + 2.0 * math.pi / 3.0)
+    return jnp.stack([l1, 3.0 * q - l1 - l3, l3], -1)
+
+
+def floor_eigenvalues(b, floor):
+    """The symmetric matrices ``b`` (batch of 2x2 or 3x3) with every eigenvalue below ``floor``
+    raised to it, eigenvectors kept: sum_i max(lambda_i, floor) P_i, the projectors P_i from
+    Sylvester's formula (no eigenvectors needed; in every case used the eigenvalues in a projector's
+    denominator differ, one being >= floor and the other < floor)."""
+    lam = symmetric_eigenvalues(b)
+    dim = b.shape[-1]
+    eye = jnp.eye(dim, dtype=b.dtype)
+    shift = lambda k: b - lam[..., k, None, None] * eye  # noqa: E731
+    c = jnp.asarray(floor, b.dtype)
+
+    def ratio(num, den):  # den is 0 only in branches not taken
+        return num / jnp.where(den != 0, den, 1.0)
+
+    if dim == 2:
+        # lambda_1 >= floor > lambda_2: raise the second; both below: floor * I
+        p2 = ratio(1.0, lam[..., 1] - lam[..., 0])[..., None, None] * shift(0)
+        one = b + (c - lam[..., 1])[..., None, None] * p2
+        out = jnp.where((lam[..., 1] >= c)[..., None, None], b, one)
+        return jnp.where((lam[..., 0] < c)[..., None, None], c * eye, out)
+    # 3-D: the smallest below floor, two below floor, or all three
+    p3 = ratio(1.0, (lam[..., 2] - lam[..., 0]) * (lam[..., 2] - lam[..., 1]))[..., None, None] * (shift(0) @ shift(1))
+    p1 = ratio(1.0, (lam[..., 0] - lam[..., 1]) * (lam[..., 0] - lam[..., 2]))[..., None, None] * (shift(1) @ shift(2))
+    one = b + (c - lam[..., 2])[..., None, None] * p3
+    two = c * eye + (lam[..., 0] - c)[..., None, None] * p1
+    out = jnp.where((lam[..., 2] >= c)[..., None, None], b, one)
+    out = jnp.where((lam[..., 1] < c)[..., None, None], two, out)
+    return jnp.where((lam[..., 0] < c)[..., None, None], c * eye, out)
+
+
 def renormalisation(p: Pairs, vj, det_min=1e-3, max_gain=None):
     """Gradient correction matrices L_i = [sum_j V_j (x_j - x_i) (x) grad W_ij]^-1.
 
     With L_i, ``gradient`` is exact for linear fields wherever the support is not degenerate. Where the
     moment matrix is nearly singular (|det| < det_min, isolated particles) the identity is used.
-    ``max_gain``: if given, the singular values of the moment matrix are floored at 1 / max_gain
-    before inverting, so L_i amplifies no direction more than max_gain times (a full support has
-    singular values 1, a flat free surface about 1/2); sparse supports are then only partly corrected.
+    ``max_gain``: if given, the eigenvalues of the moment matrix (symmetric and positive
+    semi-definite for a radial kernel) are floored at 1 / max_gain before inverting, so L_i amplifies
+    no direction more than max_gain times (a full support has eigenvalues 1, a flat free surface
+    about 1/2); sparse supports are then only partly corrected.
     """
     b = jnp.einsum("nk,nkd,nke->nde", vj, -p.xij, p.gradw)
+    b = 0.5 * (b + jnp.swapaxes(b, -1, -2))  # symmetric to round-off already
     dim = b.shape[-1]
     eye = jnp.eye(dim, dtype=b.dtype)
     if max_gain is not None:
-        # the floor from a constant copy (the SVD's derivative is NaN at equal singular values, as
-        # in every full support), added to b itself: exact, and differentiable, where it is not active
-        u, s, vt = jnp.linalg.svd(jax.lax.stop_gradient(b))
-        lift = jnp.maximum(s, 1.0 / max_gain) - s
-        return jnp.linalg.inv(b + jnp.einsum("nij,nj,njk->nik", u, lift, vt))
-    det = jnp.linalg.det(b)
+        # the lift to the floor from a constant copy (not differentiated: the eigenvalues'
+        # derivative is undefined at equal eigenvalues, as in every full support), added to b itself:
+        # exact, and differentiable, where it is not active
+        b0 = jax.lax.stop_gradient(b)
+        return small_inv(b + jax.lax.stop_gradient(floor_eigenvalues(b0, 1.0 / max_gain) - b0))
+    det = small_det(b)
     ok = jnp.abs(det) > det_min
     b_safe = jnp.where(ok[:, None, None], b, eye)
-    return jnp.where(ok[:, None, None], jnp.linalg.inv(b_safe), eye)
+    return jnp.where(ok[:, None, None], small_inv(b_safe), eye)
 
 
 def gradient(p: Pairs, vj, fi, fj, L=None):
@@ -186,6 +269,10 @@ __all__ = [
     "divergence",
     "position_divergence",
     "renormalisation",
+    "small_det",
+    "small_inv",
+    "symmetric_eigenvalues",
+    "floor_eigenvalues",
     "gradient",
     "vector_gradient",
     "concentration_gradient",

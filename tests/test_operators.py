@@ -142,3 +142,27 @@ def test_bounded_renormalisation_is_differentiable_at_a_full_support():
     g = float(jax.grad(total)(1.0))
     # L scales as 1/scale wherever the floor is inactive (most rows): d/ds sum(L) ~ -sum(L)
     assert np.isfinite(g) and g < 0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_closed_form_eigenvalue_floor_and_inverse_match_lapack(dim):
+    """The moment matrices' closed-form eigenvalues, eigenvalue floor and inverse against numpy's
+    LAPACK (float64 reference), on random symmetric matrices with distinct, repeated (two equal) and
+    isotropic spectra, in float32 as the step runs them."""
+    rng = np.random.default_rng(dim)
+    n = 3000
+    q = np.linalg.qr(rng.normal(size=(n, dim, dim)))[0]
+    lam = rng.uniform(0.0, 1.2, size=(n, dim))
+    lam[: n // 3, 1] = lam[: n // 3, 0]
+    lam[n // 3: 2 * n // 3] = lam[n // 3: 2 * n // 3, :1]
+    b = np.einsum("nij,nj,nkj->nik", q, lam, q)
+    b = 0.5 * (b + np.swapaxes(b, 1, 2))
+    bj = jnp.asarray(b, jnp.float32)
+    eig = np.asarray(ops.symmetric_eigenvalues(bj))
+    # sqrt(eps) x spread where eigenvalues coincide (3-D cubic), round-off otherwise
+    np.testing.assert_allclose(eig, np.linalg.eigvalsh(b)[:, ::-1], atol=1e-3 if dim == 3 else 1e-6)
+    floored = np.einsum("nij,nj,nkj->nik", q, np.maximum(lam, 1 / 3), q)
+    np.testing.assert_allclose(np.asarray(ops.floor_eigenvalues(bj, 1 / 3)), floored, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(ops.small_inv(jnp.asarray(floored, jnp.float32))),
+                               np.linalg.inv(floored), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ops.small_det(bj)), np.linalg.det(b), atol=1e-6)
