@@ -161,9 +161,9 @@ def _bits(dim: int) -> int:
 def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     """The level-1 operator P^T A P from the particle pairs.
 
-    Returns (cell of each particle (n_f,), ``coupled`` (n_f, K) bool: interior row and interior
-    neighbour, couplings (n1, S), excess (n1,)). Dirichlet rows and the sentinel neighbour (index n_f)
-    are left out.
+    Returns (cell of each particle (n_f,), the interior-interior pair weights (n_f, K): ``a`` where
+    row and neighbour are interior, else 0, couplings (n1, S), excess (n1,)). Dirichlet rows and the
+    sentinel neighbour (index n_f) are left out.
     """
     dim = x.shape[1]
     shape = hierarchy.levels[0].shape
@@ -187,7 +187,7 @@ def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     off = jax.ops.segment_sum(w.reshape(-1), seg.reshape(-1), num_segments=n1 * S).reshape(n1, S)
     off = _symmetrize(off, shape, hierarchy.offsets)
     excess1 = jax.ops.segment_sum(excess, cid, num_segments=n1)
-    return cid, coupled, off, excess1
+    return cid, w, off, excess1
 
 
 def _coarse_solver(hierarchy: GridHierarchy, off, diag, reg=1e-5):
@@ -276,12 +276,12 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     x, a, diag, interior = (lax.stop_gradient(v) for v in (x, a, diag, interior))
     gamma = 2 if cycle == "W" else 1
     offsets = hierarchy.offsets
-    cid, coupled, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
+    cid, w, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
 
-    # level 0: the particles (the matrix exactly as the solve sees it)
+    # level 0: the particles (the matrix exactly as the solve sees it; a Dirichlet row has no weights)
     def matvec0(p):
         pj = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])[idx]
-        return jnp.where(interior, diag * p - jnp.sum(jnp.where(coupled, a * pj, 0.0), axis=1), diag * p)
+        return diag * p - jnp.sum(w * pj, axis=1)
 
     n1 = int(np.prod(hierarchy.levels[0].shape))
     levels = [_Level(

@@ -555,10 +555,12 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         diag = jnp.where(interior, diag + kappa, diag)
         rhs_fixed = rhs_fixed + jnp.where(interior, kappa * state.p, 0.0)
 
+        # the couplings of interior rows to interior neighbours, masked once (not in every mat-vec):
+        # a Dirichlet row is diag p = diag p_surf
+        a_int = jnp.where(interior[:, None] & interior_j, a_f, 0.0)
+
         def matvec(pv):
-            pj = ops.gather(pv, idx_fluid_only)
-            off = jnp.sum(a_f * jnp.where(interior_j, pj, 0.0), axis=1)
-            return jnp.where(interior, diag * pv - off, diag * pv)
+            return diag * pv - jnp.sum(a_int * ops.gather(pv, idx_fluid_only), axis=1)
 
         def marker_values(p_fluid):
             if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
