@@ -98,7 +98,7 @@ def floor_of_step(solver, params, state, k_iterations):
 
     def k_matvecs(v):
         def body(_, v):
-            w = diag * v - jnp.sum(a * ops.gather(v, idx_f), axis=1)
+            w = diag * v - ops.row_sum(a * ops.gather(v, idx_f))  # as the step's mat-vec sums
             return w / jnp.max(jnp.abs(w))
         return jax.lax.fori_loop(0, k, body, v)
 

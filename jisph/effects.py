@@ -115,7 +115,7 @@ def particle_collision(min_distance: float = 0.5) -> Effect:
             e_hash = jnp.stack([2.0 * a, 2.0 * b, 2.0 - q], -1) / q[..., None]
         e = jnp.where((r > 1e-3 * ctx.dx)[..., None], xij / r[..., None], sign[..., None] * e_hash.astype(x_new.dtype))
         close = valid & (r < r_min)
-        dr = jnp.sum(jnp.where(close[..., None], 0.5 * (r_min - r)[..., None] * e, 0.0), axis=1)
+        dr = ops.pair_sum(jnp.where(close, 0.5 * (r_min - r), 0.0), e)
         cap = 0.5 * r_min
         norm = jnp.sqrt(jnp.sum(dr * dr, -1, keepdims=True) + 1e-30)
         return dr * jnp.minimum(1.0, cap / norm)
@@ -148,7 +148,7 @@ def inelastic_collision(distance: float = 0.8, restitution: float = 0.2, surface
         close = (j < n) & ctx.pf.mask & (r < prm["distance"] * ctx.dx) & (vn < 0)
         if surface_only:
             close = close & (ctx.surface[:, None] | ops.gather(ctx.surface, j))
-        du = -0.5 * (1.0 + prm["restitution"]) * jnp.sum(jnp.where(close, vn, 0.0)[..., None] * e, axis=1)
+        du = -0.5 * (1.0 + prm["restitution"]) * ops.pair_sum(jnp.where(close, vn, 0.0), e)
         return du / ctx.dt
 
     return Effect("inelastic_collision", {"distance": float(distance), "restitution": float(restitution)},

@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import operators as ops
+
 
 class GridLevel(NamedTuple):
     """One grid of the hierarchy and its map to the next coarser one (empty arrays on the coarsest)."""
@@ -177,7 +179,7 @@ def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     code_j = jnp.concatenate([jnp.where(interior, packed, -1), jnp.full((1,), -1, jnp.int32)])[idx]
     coupled = interior[:, None] & (code_j >= 0)
     w = jnp.where(coupled, a, 0.0)  # interior-interior pair weights
-    excess = jnp.where(interior, jnp.maximum(diag - jnp.sum(w, axis=1), 0.0), 0.0)
+    excess = jnp.where(interior, jnp.maximum(diag - ops.row_sum(w), 0.0), 0.0)
     entry = jnp.zeros(idx.shape, jnp.int32)
     for d in range(dim):  # stencil entry of the pair from the cell offset (clipped to the 3^dim stencil)
         c_j = (code_j >> (bits * (dim - 1 - d))) & ((1 << bits) - 1)
@@ -281,7 +283,7 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     # level 0: the particles (the matrix exactly as the solve sees it; a Dirichlet row has no weights)
     def matvec0(p):
         pj = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])[idx]
-        return diag * p - jnp.sum(w * pj, axis=1)
+        return diag * p - ops.row_sum(w * pj)
 
     n1 = int(np.prod(hierarchy.levels[0].shape))
     levels = [_Level(

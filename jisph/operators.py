@@ -58,14 +58,39 @@ def pairs(xi, points, idx, kernel: Kernel, h, valid=None):
     return Pairs(idx, mask, xij, r, w, gradw, jnp.where(mask, f, 0.0))
 
 
+def row_sum(values):
+    """sum over the neighbour axis (axis 1) of paired scalars (n, K).
+
+    Summed in slices of at most 32 slots: XLA:CPU rewrites a longer row reduction into a
+    reduce-window that pads it to a multiple of 32 and is not fused with the product feeding it
+    (K = 40: a mat-vec of the pressure operator took 0.71 ms at 14.7k rows, in two slices 0.45 ms).
+    Paired vectors (n, K, dim) go through ``pair_sum`` (a contraction) instead: reducing the middle
+    axis of those is slower still.
+    """
+    k = values.shape[1]
+    if k <= 32:
+        return jnp.sum(values, axis=1)
+    parts = -(-k // 32)
+    width = -(-k // parts)
+    total = jnp.sum(values[:, :width], axis=1)
+    for start in range(width, k, width):
+        total = total + jnp.sum(values[:, start:start + width], axis=1)
+    return total
+
+
+def pair_sum(weights, vectors):
+    """sum_j weights_ij vectors_ij for weights (n, K) and paired vectors (n, K, ...)."""
+    return jnp.einsum("nk,nk...->n...", weights, vectors)
+
+
 def kernel_sum(p: Pairs, vj):
     """sum_j V_j W_ij (the kernel completeness; 1 inside a full support, excluding self)."""
-    return jnp.sum(p.w * vj, axis=1)
+    return row_sum(p.w * vj)
 
 
 def density(p: Pairs, mass_j, self_mass, w0):
     """Summation density rho_i = m_i W(0) + sum_j m_j W_ij (kg/m^dim)."""
-    return self_mass * w0 + jnp.sum(p.w * mass_j, axis=1)
+    return self_mass * w0 + row_sum(p.w * mass_j)
 
 
 def shepard(p: Pairs, vj, fj, self_weight=None, fi=None):
@@ -75,8 +100,8 @@ def shepard(p: Pairs, vj, fj, self_weight=None, fi=None):
     Returns (value, completeness) where completeness = sum_j W_ij V_j.
     """
     wv = p.w * vj
-    num = jnp.einsum("nk,nk...->n...", wv, fj)
-    den = jnp.sum(wv, axis=1)
+    num = pair_sum(wv, fj)
+    den = row_sum(wv)
     if self_weight is not None:
         num = num + self_weight[..., None] * fi if fi.ndim > 1 else num + self_weight * fi
         den = den + self_weight
@@ -88,12 +113,12 @@ def shepard(p: Pairs, vj, fj, self_weight=None, fi=None):
 def divergence(p: Pairs, vj, ui, uj):
     """div u_i = sum_j V_j (u_j - u_i) . grad W_ij (difference form: exact for constant fields)."""
     duij = uj - ui[:, None, :]
-    return jnp.sum(vj * jnp.sum(duij * p.gradw, axis=-1), axis=1)
+    return row_sum(vj * jnp.sum(duij * p.gradw, axis=-1))
 
 
 def position_divergence(p: Pairs, vj):
     """div r = -sum_j V_j x_ij . grad W_ij: about dim inside the fluid, lower at a free surface."""
-    return -jnp.sum(vj * jnp.sum(p.xij * p.gradw, axis=-1), axis=1)
+    return -row_sum(vj * jnp.sum(p.xij * p.gradw, axis=-1))
 
 
 def small_det(b):
@@ -232,7 +257,7 @@ def laplacian_coefficients(p: Pairs, mass_i, mass_j, rho_i, rho_j):
 def laplacian(a, fi, fj):
     """lap f_i = sum_j a_ij (f_j - f_i) for scalar (n,) or vector (n, dim) fields."""
     if fi.ndim == 1:
-        return jnp.sum(a * (fj - fi[:, None]), axis=1)
+        return row_sum(a * (fj - fi[:, None]))
     return jnp.einsum("nk,nkd->nd", a, fj - fi[:, None, :])
 
 
@@ -251,7 +276,7 @@ def mls_linear(p: Pairs, vj, fj, ridge=1e-6):
     m = m + ridge * jnp.eye(dim + 1, dtype=m.dtype) * jnp.maximum(jnp.trace(m, axis1=1, axis2=2), 1e-30)[:, None, None] / (dim + 1)
     rhs = jnp.einsum("nk,nka,nk->na", wv, basis, fj)
     c = jnp.linalg.solve(m, rhs[..., None])[..., 0]
-    return c[:, 0], jnp.sum(wv, axis=1)
+    return c[:, 0], row_sum(wv)
 
 
 def max_over_neighbors(p: Pairs, flag_j):
@@ -263,6 +288,8 @@ __all__ = [
     "Pairs",
     "gather",
     "pairs",
+    "row_sum",
+    "pair_sum",
     "kernel_sum",
     "density",
     "shepard",

@@ -379,7 +379,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         div_r = ops.position_divergence(pf, v_wet)
         # a row with (almost) no fluid neighbours is a splash: Dirichlet, never an interior row (with
         # only wall neighbours its PPE row would be singular under mvmrg)
-        n_fluid_nb = jnp.sum(pf.mask & is_fluid_j, axis=1)
+        n_fluid_nb = ops.row_sum((pf.mask & is_fluid_j).astype(jnp.int32))
         # and a clump of spray (div r far below the interior value dim, rho high from the clumping)
         # is at atmospheric pressure too (Config.surface_div_r_alone)
         soft_surface = (ratio_wet < beta) & (div_r < div_r_thr)
@@ -479,7 +479,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
         # 4. pressure Poisson equation
         u_star_j = ops.gather(u_star, idx_fluid_only)
-        div_star = jnp.sum(v_fluid * jnp.sum((u_star_j - u_star[:, None, :]) * pf.gradw, -1), axis=1)
+        div_star = ops.row_sum(v_fluid * jnp.sum((u_star_j - u_star[:, None, :]) * pf.gradw, -1))
         alpha = (dt / prm.relaxation_time) ** 2
         source = (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
         # a wall receding from the fluid (the bottom of a lifting gate, U_w.n_w < 0) holds back
@@ -528,13 +528,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         interior_j = ops.gather(interior, idx_fluid_only) & is_fluid_j
         surface_j = ops.gather(surface, idx_fluid_only) & is_fluid_j
         p_surf_j = ops.gather(p_surf, idx_fluid_only)
-        diag_f = jnp.sum(a_f, axis=1)
-        diag = diag_f + (jnp.sum(a_w, axis=1) if not mvmrg else 0.0)
-        diag = diag + 1e-6 * jnp.sum(a_all, axis=1)  # a tiny shift: no row is exactly singular
+        diag_f = ops.row_sum(a_f)
+        diag = diag_f + (ops.row_sum(a_w) if not mvmrg else 0.0)
+        diag = diag + 1e-6 * ops.row_sum(a_all)  # a tiny shift: no row is exactly singular
         # a Dirichlet row is diag p = diag p_surf; a row without neighbours gets the scale 1/dx^2
         # (a floor of 1e-30 overflowed the adjoint solve's derivative in float32)
         diag = jnp.where(interior, diag, jnp.maximum(diag, 1.0 / dx**2))
-        rhs_fixed = -source + jnp.sum(a_f * jnp.where(surface_j, p_surf_j, 0.0), axis=1)
+        rhs_fixed = -source + ops.row_sum(a_f * jnp.where(surface_j, p_surf_j, 0.0))
         if config.ppe_hydrostatic_consistency:
             # The discrete Laplacian sum_j a_ij (p_i - p_j) of a linear field is rho0 g . sum_j a_ij
             # x_ij, zero only where the support (fluid and wall volumes) is symmetric. Beside a
@@ -548,7 +548,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # in the support of surface rows 1.8e-5 and 0.008), but there it is also what keeps the
             # hydrostatic state near a body close to the surface (the disc above at dx 20 mm, 3.5
             # spacings under the surface: 1.0 rho0 g dx off without it), so it stays everywhere.
-            m1 = jnp.sum(a_all[..., None] * pf.xij, axis=1)
+            m1 = ops.pair_sum(a_all, pf.xij)
             rhs_fixed = rhs_fixed + rho0 * jnp.sum(m1 * g_j, -1)
         # slight compressibility (Params.sound_speed; 0 when infinite): -lap p + p / (c dt)^2 = ... + p^n / (c dt)^2
         kappa = (1.0 / prm.sound_speed / dt) ** 2  # written so that d/dc is 0, not 0 * inf, at c = inf
@@ -560,7 +560,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         a_int = jnp.where(interior[:, None] & interior_j, a_f, 0.0)
 
         def matvec(pv):
-            return diag * pv - jnp.sum(a_int * ops.gather(pv, idx_fluid_only), axis=1)
+            return diag * pv - ops.row_sum(a_int * ops.gather(pv, idx_fluid_only))
 
         def marker_values(p_fluid):
             if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
@@ -586,7 +586,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 # markers' correction by sum a_w / sum a_f; scaled so that it amplifies at most
                 # mvmrg_correction_gain times (rows with fluid share >= 1 / (1 + gain) untouched)
                 # (safe division: a row without wall pairs divides by 1, so no 0 * inf in the derivative)
-                aw_sum = jnp.sum(a_w, axis=1)
+                aw_sum = ops.row_sum(a_w)
                 has_walls = aw_sum > 1e-6 * (diag_f + aw_sum)
                 share = config.mvmrg_correction_gain * diag_f / jnp.where(has_walls, aw_sum, 1.0)
                 corr_scale = jnp.where(has_walls, jnp.minimum(1.0, share), 1.0)
@@ -604,10 +604,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 return corr_scale[:, None] * c
 
             # lagged: the first solve already carries the correction from the last step's pressure
-            rhs = rhs_fixed + jnp.sum(a_w * (hydro_elim + no_pen), axis=1)
+            rhs = rhs_fixed + ops.row_sum(a_w * (hydro_elim + no_pen))
             if config.mvmrg_lagged:
                 corr = correction(state.p)
-                p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p0)
+                p, info = solve(rhs + ops.row_sum(a_w * corr), p0)
             else:
                 corr = jnp.zeros_like(a_w)
                 p, info = solve(rhs, p0)
@@ -615,14 +615,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             for _ in range(config.mvmrg_sweeps):
                 c_new = correction(p)
                 corr = config.sweep_relaxation * c_new + (1.0 - config.sweep_relaxation) * corr
-                p, info = solve(rhs + jnp.sum(a_w * corr, axis=1), p)
+                p, info = solve(rhs + ops.row_sum(a_w * corr), p)
                 iters = iters + info.iterations
             p_wall_pair = p[:, None] + hydro_elim + no_pen + corr
         else:
             pw_old, _ = marker_values(state.p)
             pw_pair = ops.gather(pw_old, idx_wall_local)
             p_wall_pair = pw_pair + no_pen
-            rhs = rhs_fixed + jnp.sum(a_w * p_wall_pair, axis=1)
+            rhs = rhs_fixed + ops.row_sum(a_w * p_wall_pair)
             p, info = solve(rhs, p0)
             iters = info.iterations
 
@@ -676,7 +676,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # corner, not a curved face: on a curve of radius R they differ by about 2 dx / R there), is
             # inside; it goes out through the plane it is least behind.
             near_w = walls_j & (jnp.sum(off_new**2, -1) < (2.0 * dx) ** 2)
-            n_mean = jnp.sum(jnp.where(near_w[..., None], n_pair, 0.0), axis=1)
+            n_mean = ops.pair_sum(near_w.astype(n_pair.dtype), n_pair)
             n_mean = n_mean / jnp.sqrt(jnp.sum(n_mean**2, -1, keepdims=True) + 1e-12)
             corner = jnp.any(near_w & (jnp.sum(n_pair * n_mean[:, None, :], -1) < math.cos(math.radians(30.0))), axis=1)
             tip_inside = corner & ~inside & jnp.all(~near_w | (behind_all > 0), axis=1) & jnp.any(near_w, axis=1)

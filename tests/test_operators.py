@@ -166,3 +166,13 @@ def test_closed_form_eigenvalue_floor_and_inverse_match_lapack(dim):
     np.testing.assert_allclose(np.asarray(ops.small_inv(jnp.asarray(floored, jnp.float32))),
                                np.linalg.inv(floored), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(ops.small_det(bj)), np.linalg.det(b), atol=1e-6)
+
+
+@pytest.mark.parametrize("k", [7, 32, 33, 40, 161])
+def test_sliced_row_sum_and_pair_sum_equal_plain_sums(k):
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(50, k))
+    vec = rng.normal(size=(50, k, 3))
+    np.testing.assert_allclose(np.asarray(ops.row_sum(jnp.asarray(v))), v.sum(1), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ops.pair_sum(jnp.asarray(v), jnp.asarray(vec))),
+                               np.einsum("nk,nkd->nd", v, vec), rtol=1e-5, atol=1e-5)
