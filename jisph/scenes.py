@@ -196,6 +196,7 @@ def obstacle_dam_break(
     collision: float = 0.5,
     inelastic: float = 0.8,
     rho0: float = RHO_WATER,
+    cusp_fill: float = 1.0,
 ) -> Scene:
     """A water column (``column_width`` x ``water_height``, instant release) in a tank 0.8 m x 0.5 m
     that runs over a solid on the floor at x = 0.5 m: ``"step"`` (block 0.1 m x 0.06 m: convex top
@@ -203,9 +204,17 @@ def obstacle_dam_break(
     apex, concave feet), ``"cylinder"`` (disc of radius 0.05 m resting on the floor: concave cusps) or
     ``"plate"`` (a thin vertical plate, 30 mm x 0.12 m: two convex corners close together; it needs
     dx <= 11 mm at h_over_dx_max 1.6, so the kernel support does not reach through it).
-    2-D; the walls need not conform to the grid. Sensor "obstacle" on the obstacle's upstream face."""
+    2-D; the walls need not conform to the grid. Sensor "obstacle" on the obstacle's upstream face.
+
+    ``cusp_fill`` (cylinder only, in units of dx): the two cusps where the gap between disc and floor
+    is narrower than ``cusp_fill * dx`` are solid (a box under the disc, body "cusp fill", as wide as
+    the gap is narrow, its top where the gap is ``cusp_fill * dx``). A gap below a particle spacing
+    holds less than one particle between the two walls' lattices, and the tangent contact (0) was
+    unstable in about half of the realisations measured (docs/results.md); the fill shrinks with dx."""
     if dim != 2:
         raise ValueError("obstacle_dam_break: 2-D only (dim = 2)")
+    if cusp_fill < 0:
+        raise ValueError(f"obstacle_dam_break: cusp_fill must be >= 0 (in units of dx), got {cusp_fill}")
     if obstacle not in OBSTACLES:
         raise ValueError(f"obstacle_dam_break: obstacle {obstacle!r} is not one of {list(OBSTACLES)}")
     if dx <= 0 or water_height <= 0 or column_width <= 0:
@@ -230,6 +239,10 @@ def obstacle_dam_break(
         solid = Sphere((0.5, 0.05), 0.05)
         probe = ((0.5 - 0.05 / math.sqrt(2), 0.05 + 0.05 / math.sqrt(2)), (-1.0 / math.sqrt(2), 1.0 / math.sqrt(2)))
     bodies = (Body(tank, "tank"), Body(solid, obstacle))
+    if obstacle == "cylinder" and cusp_fill > 0:
+        gap, radius = cusp_fill * dx, 0.05
+        half = math.sqrt(gap * (2.0 * radius - min(gap, radius)))
+        bodies = bodies + (Body(Box((0.5 - half, -4 * dx), (0.5 + half, min(gap, radius))), "cusp fill"),)
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.zeros(2), np.array((column_width, water_height)), dx)
     p = rho0 * G * (water_height - x[:, 1])

@@ -34,6 +34,27 @@ def test_obstacle_scene_rejects_bad_input():
         jisph.scenes.obstacle_dam_break(dim=3)
     with pytest.raises(ValueError, match="must fit"):
         jisph.scenes.obstacle_dam_break(water_height=0.6)
+    with pytest.raises(ValueError, match="cusp_fill must be >= 0"):
+        jisph.scenes.obstacle_dam_break(obstacle="cylinder", cusp_fill=-1.0)
+
+
+@pytest.mark.parametrize("fill", [1.0, 2.0])
+def test_the_cylinders_cusps_are_solid_where_the_gap_is_below_the_fill(fill):
+    """The box under the disc ends where the gap between the floor (y = 0) and the disc (centre
+    (0.5, 0.05), radius 0.05) is fill * dx: points of the cusp below it are inside a solid, points
+    of the gap just beyond it are not; fill 0 leaves the tangent disc."""
+    dx = 0.01
+    scene = jisph.scenes.obstacle_dam_break(dx=dx, obstacle="cylinder", cusp_fill=fill)
+    assert [b.name for b in scene.bodies] == ["tank", "cylinder", "cusp fill"]
+    gap = lambda x: 0.05 - np.sqrt(0.05**2 - (x - 0.5) ** 2)  # noqa: E731
+    edge = 0.5 + np.sqrt(fill * dx * (0.1 - fill * dx))
+    assert gap(edge) == pytest.approx(fill * dx, rel=1e-9)
+    for side in (-1.0, 1.0):
+        inside = np.array([[0.5 + side * (edge - 0.5) * f, 0.5 * gap(0.5 + (edge - 0.5) * f)] for f in (0.3, 0.9)])
+        outside = np.array([[0.5 + side * (edge - 0.5 + 0.2 * dx), 0.5 * gap(edge + 0.2 * dx)]])
+        assert np.all(fluid_clearance(scene.shapes, inside) < 0)
+        assert np.all(fluid_clearance(scene.shapes, outside) > 0)
+    assert len(jisph.scenes.obstacle_dam_break(dx=dx, obstacle="cylinder", cusp_fill=0.0).bodies) == 2
 
 
 def test_a_solid_thinner_than_the_kernel_support_is_rejected_before_compiling():
