@@ -209,8 +209,9 @@ def obstacle_dam_break(
     ``cusp_fill`` (cylinder only, in units of dx): the two cusps where the gap between disc and floor
     is narrower than ``cusp_fill * dx`` are solid (a box under the disc, body "cusp fill", as wide as
     the gap is narrow, its top where the gap is ``cusp_fill * dx``). A gap below a particle spacing
-    holds less than one particle between the two walls' lattices, and the tangent contact (0) was
-    unstable in about half of the realisations measured (docs/results.md); the fill shrinks with dx."""
+    holds less than one particle between the two walls' lattices, and the tangent contact (0) went
+    unstable in 4 of 10 perturbed starts at dx 10 mm, filled in 0 of 12 (docs/results.md); the fill
+    shrinks with dx."""
     if dim != 2:
         raise ValueError("obstacle_dam_break: 2-D only (dim = 2)")
     if cusp_fill < 0:
