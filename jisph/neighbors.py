@@ -10,7 +10,7 @@ Only the first ``n_rows`` points get rows (the fluid particles: wall particles n
 own); every point is a candidate neighbour. The build sorts the points by cell (cell size = cutoff +
 skin, so a row's neighbours lie in its 3^dim surrounding cells), reads each row's candidates from the
 sorted order, keeps those within cutoff + skin and packs them into ``capacity`` slots in a fixed order
-(cell by cell, by index within a cell), so a rebuild is deterministic. Points outside the grid are
+(cell by cell, by index within a cell; ``select_kept``), so a rebuild is deterministic. Points outside the grid are
 clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
 (which built rows for every point, walls included): a forced rebuild took 46 ms (2-D dam break, 9.6k
 points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
@@ -25,6 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +71,10 @@ class NeighborSearch(NamedTuple):
         return n_points if self.n_rows is None else self.n_rows
 
     def _candidates(self, points, cell_capacity):
-        """(row candidates (n_rows, M) point indices, their positions (n_rows, M, dim), their validity
-        (n_rows, M), cell overflow). Positions are read from the cell-sorted copy of the points, so each
-        cell's candidates are contiguous in memory."""
+        """(sorting order of the points by cell, candidates (n_rows, M) as positions in that order,
+        which of them lie within cutoff + skin (n_rows, M), cell overflow). A row's candidates are the
+        slots of its 3^dim (5^3 in 3-D) surrounding cells, each cell's points contiguous in the sorted
+        order, so the kept ones come out cell by cell and by index within a cell."""
         n, dim = points.shape
         shape = jnp.asarray(self.shape, jnp.int32)
         c = jnp.floor((points - jnp.asarray(self.lo, points.dtype)) / self.cell).astype(jnp.int32)
@@ -80,6 +82,7 @@ class NeighborSearch(NamedTuple):
         strides = np.cumprod((1,) + tuple(self.shape[:0:-1]))[::-1].astype(np.int32)
         lin = jnp.sum(c * jnp.asarray(strides), axis=1)
         order = jnp.argsort(lin, stable=True).astype(jnp.int32)
+        rank = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # sorted position of each point
         n_cells = int(np.prod(self.shape))
         counts = jax.ops.segment_sum(jnp.ones(n, jnp.int32), lin, num_segments=n_cells)
         starts = jnp.cumsum(counts) - counts
@@ -95,21 +98,16 @@ class NeighborSearch(NamedTuple):
         slot = jnp.arange(cell_capacity, dtype=jnp.int32)
         valid = slot[None, None, :] < jnp.minimum(cnt, cell_capacity)[..., None]
         at = jnp.clip(st[..., None] + slot[None, None, :], 0, n - 1).reshape(m, -1)
-        return order[at], points[order][at], valid.reshape(m, -1), cell_over
+        d = points[order][at] - points[:m, None, :]
+        keep = valid.reshape(m, -1) & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2) & (at != rank[:m, None])
+        return order, at, keep, cell_over
 
     def _build(self, points, capacity, cell_capacity):
         n = points.shape[0]
-        m = self._rows(n)
-        cand, xc, valid, cell_over = self._candidates(points, cell_capacity)
-        d = xc - points[:m, None, :]
-        r2 = (self.cutoff + self.skin) ** 2
-        keep = valid & (jnp.sum(d * d, -1) < r2) & (cand != jnp.arange(m, dtype=jnp.int32)[:, None])
-        pos = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-        row_over = jnp.any(pos[:, -1] >= capacity)
-        target = jnp.where(keep & (pos < capacity), pos, capacity)
-        rows = jnp.broadcast_to(jnp.arange(m)[:, None], target.shape)
-        idx = jnp.full((m, capacity + 1), n, jnp.int32).at[rows, target].set(cand)[:, :capacity]
-        return NeighborList(idx, points, row_over | cell_over, cell_capacity)
+        order, at, keep, cell_over = self._candidates(points, cell_capacity)
+        sel, filled, total = select_kept(keep, capacity)
+        idx = jnp.where(filled, order[jnp.take_along_axis(at, sel, axis=1)], n)
+        return NeighborList(idx, points, jnp.any(total > capacity) | cell_over, cell_capacity)
 
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
         """A list sized for ``points`` (outside jit): capacities = the largest current counts times
@@ -152,14 +150,51 @@ def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier
     return NeighborSearch(tuple(float(v) for v in lo - margin), cell, shape, reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier))
 
 
+def select_kept(keep, capacity: int):
+    """Stream compaction of each row of ``keep`` (m, M) bool: (slots (m, capacity) int32, the column of
+    the k-th True entry of the row, in column order; filled (m, capacity): k < the row's count; the
+    counts (m,)). Slots past a row's count hold an arbitrary column.
+
+    The entries are packed into 32-bit words, the k-th True one is located by the words' population
+    counts: the word by comparing k with their running sums, the bit by a binary search on the
+    popcounts of the word's low bits. Elementwise work on (m, capacity) only, no cumulative sum over M
+    and no scatter: XLA:CPU ran the cumsum over M = 171 candidates as a padded reduce-window (5.3 ms
+    at 14.7k rows) and the scatter into the rows took 5.3 ms more; the whole 2-D rebuild at 18k
+    points went from 30-41 to 10-12 ms, the 3-D tank's (7.2k points) from 31-36 to 16-19 ms
+    (docs/results.md).
+    """
+    m, M = keep.shape
+    W = -(-M // 32)
+    bits = jnp.pad(keep, ((0, 0), (0, W * 32 - M))).reshape(m, W, 32).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)  # (m, W)
+    per_word = lax.population_count(words).astype(jnp.int32)
+    upto = jnp.cumsum(per_word, axis=1)  # kept entries in words 0..w
+    k = jnp.arange(capacity, dtype=jnp.int32)
+    if W <= 8:  # the word holding the k-th kept entry: how many words end at or before it
+        q = jnp.sum(upto[:, None, :] <= k[None, :, None], axis=2, dtype=jnp.int32)
+    else:  # (3-D: W = 40) by binary search over the running sums
+        q = jnp.zeros((m, capacity), jnp.int32)
+        step = 1 << (W.bit_length() - 1)
+        while step >= 1:
+            probe = jnp.minimum(q + step - 1, W - 1)
+            q = jnp.where((q + step - 1 < W) & (jnp.take_along_axis(upto, probe, axis=1) <= k), q + step, q)
+            step //= 2
+    q = jnp.minimum(q, W - 1)
+    word = jnp.take_along_axis(words, q, axis=1)
+    r = k - jnp.take_along_axis(upto - per_word, q, axis=1)  # rank of the entry within its word
+    b = jnp.zeros_like(r)  # the lowest bit b with popcount(word & (2^(b+1) - 1)) > r
+    for step in (16, 8, 4, 2, 1):
+        low = (jnp.uint32(1) << (b + step).astype(jnp.uint32)) - jnp.uint32(1)
+        b = jnp.where(lax.population_count(word & low).astype(jnp.int32) <= r, b + step, b)
+    total = upto[:, -1]
+    return q * 32 + b, k[None, :] < total[:, None], total
+
+
 @functools.partial(jax.jit, static_argnums=(0, 2))
 def _most_neighbours(search: NeighborSearch, points, cell_capacity):
     """The most candidates within cutoff + skin of any row (sizes the list in ``allocate``); jitted
     once per search and shapes (run op by op it took ~5 s of every solver's set-up)."""
-    m = search._rows(points.shape[0])
-    cand, xc, valid, _ = search._candidates(points, cell_capacity)
-    d = xc - points[:m, None, :]
-    keep = valid & (jnp.sum(d * d, -1) < (search.cutoff + search.skin) ** 2) & (cand != jnp.arange(m)[:, None])
+    _, _, keep, _ = search._candidates(points, cell_capacity)
     return jnp.max(jnp.sum(keep, axis=1))
 
 

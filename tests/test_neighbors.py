@@ -1,7 +1,8 @@
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from jisph.neighbors import brute_force_neighbors, make_neighbor_search
+from jisph.neighbors import brute_force_neighbors, make_neighbor_search, select_kept
 
 
 def _sets(idx, n):
@@ -55,3 +56,26 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
     assert all(r <= g for r, g in zip(ref, got)) and all(len(r) for r in ref[:3])
     again = search.rebuild(jnp.asarray(pts), nbrs)
     np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
+
+
+@pytest.mark.parametrize("n_cols, capacity", [(171, 40), (1250, 161), (31, 5), (64, 64)])
+def test_select_kept_is_a_stable_compaction(n_cols, capacity):
+    """The k-th slot holds the column of the k-th True entry of its row (numpy's nonzero), for rows
+    with none, few, exactly capacity and more than capacity entries, with one word (31 columns),
+    word-aligned rows (64) and the 2-D (171: by comparison of running sums) and 3-D (1250: by binary
+    search) candidate counts."""
+    rng = np.random.default_rng(n_cols)
+    rows = [np.zeros(n_cols, bool), np.ones(n_cols, bool)]
+    for p in (0.02, 0.2, 0.5, 0.9):
+        rows += list(rng.random((6, n_cols)) < p)
+    exact = np.zeros(n_cols, bool)
+    exact[rng.choice(n_cols, size=min(capacity, n_cols), replace=False)] = True
+    rows.append(exact)
+    keep = np.stack(rows)
+    slots, filled, total = (np.asarray(v) for v in select_kept(jnp.asarray(keep), capacity))
+    for i, row in enumerate(keep):
+        cols = np.nonzero(row)[0]
+        assert total[i] == len(cols)
+        n = min(len(cols), capacity)
+        assert filled[i].tolist() == [True] * n + [False] * (capacity - n)
+        assert slots[i, :n].tolist() == cols[:capacity].tolist()
