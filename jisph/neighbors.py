@@ -71,10 +71,11 @@ class NeighborSearch(NamedTuple):
         return n_points if self.n_rows is None else self.n_rows
 
     def _candidates(self, points, cell_capacity):
-        """(sorting order of the points by cell, candidates (n_rows, M) as positions in that order,
-        which of them lie within cutoff + skin (n_rows, M), cell overflow). A row's candidates are the
-        slots of its 3^dim (5^3 in 3-D) surrounding cells, each cell's points contiguous in the sorted
-        order, so the kept ones come out cell by cell and by index within a cell."""
+        """(sorting order of the points by cell, start of each row's candidate cells in that order
+        (n_rows, C), which slots of those cells hold a point within cutoff + skin of the row
+        (n_rows, C, cell_capacity), cell overflow). A row's candidates are the C = 3^dim (5^3 in 3-D)
+        cells around it, each cell's points contiguous in the sorted order, so the kept ones come out
+        cell by cell and by index within a cell."""
         n, dim = points.shape
         shape = jnp.asarray(self.shape, jnp.int32)
         c = jnp.floor((points - jnp.asarray(self.lo, points.dtype)) / self.cell).astype(jnp.int32)
@@ -90,23 +91,23 @@ class NeighborSearch(NamedTuple):
         m = self._rows(n)
         k = self.reach
         offs = np.stack(np.meshgrid(*([np.arange(-k, k + 1)] * dim), indexing="ij"), -1).reshape(-1, dim).astype(np.int32)
-        cn = c[:m, None, :] + jnp.asarray(offs)[None]  # (m, 3^dim, dim)
+        cn = c[:m, None, :] + jnp.asarray(offs)[None]  # (m, C, dim)
         inside = jnp.all((cn >= 0) & (cn < shape), axis=-1)
         lin_n = jnp.sum(jnp.clip(cn, 0, shape - 1) * jnp.asarray(strides), axis=-1)
         st = starts[lin_n]
         cnt = jnp.where(inside, counts[lin_n], 0)
         slot = jnp.arange(cell_capacity, dtype=jnp.int32)
-        valid = slot[None, None, :] < jnp.minimum(cnt, cell_capacity)[..., None]
-        at = jnp.clip(st[..., None] + slot[None, None, :], 0, n - 1).reshape(m, -1)
-        d = points[order][at] - points[:m, None, :]
-        keep = valid.reshape(m, -1) & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2) & (at != rank[:m, None])
-        return order, at, keep, cell_over
+        at = jnp.clip(st[..., None] + slot, 0, n - 1)  # (m, C, cell_capacity)
+        d = points[order][at] - points[:m, None, None, :]
+        keep = ((slot < jnp.minimum(cnt, cell_capacity)[..., None]) & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2)
+                & (at != rank[:m, None, None]))
+        return order, st, keep, cell_over
 
     def _build(self, points, capacity, cell_capacity):
         n = points.shape[0]
-        order, at, keep, cell_over = self._candidates(points, cell_capacity)
-        sel, filled, total = select_kept(keep, capacity)
-        idx = jnp.where(filled, order[jnp.take_along_axis(at, sel, axis=1)], n)
+        order, st, keep, cell_over = self._candidates(points, cell_capacity)
+        cell, slot, filled, total = select_kept(keep, capacity)
+        idx = jnp.where(filled, order[jnp.clip(jnp.take_along_axis(st, cell, axis=1) + slot, 0, n - 1)], n)
         return NeighborList(idx, points, jnp.any(total > capacity) | cell_over, cell_capacity)
 
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
@@ -151,35 +152,36 @@ def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier
 
 
 def select_kept(keep, capacity: int):
-    """Stream compaction of each row of ``keep`` (m, M) bool: (slots (m, capacity) int32, the column of
-    the k-th True entry of the row, in column order; filled (m, capacity): k < the row's count; the
-    counts (m,)). Slots past a row's count hold an arbitrary column.
+    """Stream compaction of the kept slots of each row: ``keep`` (m, C, S) bool, C groups (cells) of
+    S slots. Returns (group, slot) (m, capacity) int32 of the k-th kept entry of the row in
+    (group, slot) order, filled (m, capacity): k < the row's count, and the counts (m,). Entries past a
+    row's count are arbitrary.
 
-    The entries are packed into 32-bit words, the k-th True one is located by the words' population
-    counts: the word by comparing k with their running sums, the bit by a binary search on the
-    popcounts of the word's low bits. Elementwise work on (m, capacity) only, no cumulative sum over M
-    and no scatter: XLA:CPU ran the cumsum over M = 171 candidates as a padded reduce-window (5.3 ms
-    at 14.7k rows) and the scatter into the rows took 5.3 ms more; the whole 2-D rebuild at 18k
-    points went from 30-41 to 10-12 ms, the 3-D tank's (7.2k points) from 31-36 to 16-19 ms
-    (docs/results.md).
+    Each group's slots are packed into a 32-bit word (more than one if S > 32); the k-th kept entry
+    is located by the words' population counts: the word by comparing k with their running sums, the
+    bit by a binary search on the popcounts of the word's low bits. Elementwise work on (m, capacity), no cumulative sum over
+    the C S candidates and no scatter: XLA:CPU ran the cumsum over the 171 candidates of a 2-D row as
+    a padded reduce-window (5.3 ms at 14.7k rows) and the scatter into the rows took 5.3 ms more.
     """
-    m, M = keep.shape
-    W = -(-M // 32)
-    bits = jnp.pad(keep, ((0, 0), (0, W * 32 - M))).reshape(m, W, 32).astype(jnp.uint32)
-    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)  # (m, W)
+    m, C0, S0 = keep.shape
+    per_group = -(-S0 // 32)  # words per group (1 unless a cell holds more than 32 points)
+    if per_group > 1:
+        keep = jnp.pad(keep, ((0, 0), (0, 0), (0, 32 * per_group - S0))).reshape(m, C0 * per_group, 32)
+    _, C, S = keep.shape
+    words = jnp.sum(keep.astype(jnp.uint32) << jnp.arange(S, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)  # (m, C)
     per_word = lax.population_count(words).astype(jnp.int32)
-    upto = jnp.cumsum(per_word, axis=1)  # kept entries in words 0..w
+    upto = jnp.cumsum(per_word, axis=1)  # kept entries in groups 0..c
     k = jnp.arange(capacity, dtype=jnp.int32)
-    if W <= 8:  # the word holding the k-th kept entry: how many words end at or before it
+    if C <= 9:  # the group holding the k-th kept entry: how many groups end at or before it
         q = jnp.sum(upto[:, None, :] <= k[None, :, None], axis=2, dtype=jnp.int32)
-    else:  # (3-D: W = 40) by binary search over the running sums
+    else:  # (3-D: 125 cells) by binary search over the running sums
         q = jnp.zeros((m, capacity), jnp.int32)
-        step = 1 << (W.bit_length() - 1)
+        step = 1 << (C.bit_length() - 1)
         while step >= 1:
-            probe = jnp.minimum(q + step - 1, W - 1)
-            q = jnp.where((q + step - 1 < W) & (jnp.take_along_axis(upto, probe, axis=1) <= k), q + step, q)
+            probe = jnp.minimum(q + step - 1, C - 1)
+            q = jnp.where((q + step - 1 < C) & (jnp.take_along_axis(upto, probe, axis=1) <= k), q + step, q)
             step //= 2
-    q = jnp.minimum(q, W - 1)
+    q = jnp.minimum(q, C - 1)
     word = jnp.take_along_axis(words, q, axis=1)
     r = k - jnp.take_along_axis(upto - per_word, q, axis=1)  # rank of the entry within its word
     b = jnp.zeros_like(r)  # the lowest bit b with popcount(word & (2^(b+1) - 1)) > r
@@ -187,7 +189,7 @@ def select_kept(keep, capacity: int):
         low = (jnp.uint32(1) << (b + step).astype(jnp.uint32)) - jnp.uint32(1)
         b = jnp.where(lax.population_count(word & low).astype(jnp.int32) <= r, b + step, b)
     total = upto[:, -1]
-    return q * 32 + b, k[None, :] < total[:, None], total
+    return q // per_group, (q % per_group) * 32 + b, k[None, :] < total[:, None], total
 
 
 @functools.partial(jax.jit, static_argnums=(0, 2))
@@ -195,7 +197,7 @@ def _most_neighbours(search: NeighborSearch, points, cell_capacity):
     """The most candidates within cutoff + skin of any row (sizes the list in ``allocate``); jitted
     once per search and shapes (run op by op it took ~5 s of every solver's set-up)."""
     _, _, keep, _ = search._candidates(points, cell_capacity)
-    return jnp.max(jnp.sum(keep, axis=1))
+    return jnp.max(jnp.sum(keep, axis=(1, 2)))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 2, 3))

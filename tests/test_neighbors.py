@@ -58,13 +58,15 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
     np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
 
 
-@pytest.mark.parametrize("n_cols, capacity", [(171, 40), (1250, 161), (31, 5), (64, 64)])
-def test_select_kept_is_a_stable_compaction(n_cols, capacity):
-    """The k-th slot holds the column of the k-th True entry of its row (numpy's nonzero), for rows
-    with none, few, exactly capacity and more than capacity entries, with one word (31 columns),
-    word-aligned rows (64) and the 2-D (171: by comparison of running sums) and 3-D (1250: by binary
-    search) candidate counts."""
-    rng = np.random.default_rng(n_cols)
+@pytest.mark.parametrize("groups, slots, capacity", [(9, 19, 40), (125, 10, 161), (1, 31, 5), (2, 32, 64), (10, 3, 7), (9, 45, 100), (3, 70, 90)])
+def test_select_kept_is_a_stable_compaction(groups, slots, capacity):
+    """The k-th output holds the (group, slot) of the k-th True entry of its row in (group, slot)
+    order (numpy's nonzero of the flattened row), for rows with none, few, exactly capacity and more
+    than capacity entries; the 2-D (9 cells of 19 slots: the group by comparing running sums) and
+    3-D (125 cells: by binary search) layouts, full 32-bit words, a single group and cells of more
+    than 32 slots (several words per cell)."""
+    rng = np.random.default_rng(groups * slots)
+    n_cols = groups * slots
     rows = [np.zeros(n_cols, bool), np.ones(n_cols, bool)]
     for p in (0.02, 0.2, 0.5, 0.9):
         rows += list(rng.random((6, n_cols)) < p)
@@ -72,10 +74,10 @@ def test_select_kept_is_a_stable_compaction(n_cols, capacity):
     exact[rng.choice(n_cols, size=min(capacity, n_cols), replace=False)] = True
     rows.append(exact)
     keep = np.stack(rows)
-    slots, filled, total = (np.asarray(v) for v in select_kept(jnp.asarray(keep), capacity))
+    group, slot, filled, total = (np.asarray(v) for v in select_kept(jnp.asarray(keep.reshape(-1, groups, slots)), capacity))
     for i, row in enumerate(keep):
         cols = np.nonzero(row)[0]
         assert total[i] == len(cols)
         n = min(len(cols), capacity)
         assert filled[i].tolist() == [True] * n + [False] * (capacity - n)
-        assert slots[i, :n].tolist() == cols[:capacity].tolist()
+        assert (group[i, :n] * slots + slot[i, :n]).tolist() == cols[:capacity].tolist()
