@@ -65,12 +65,13 @@ def _warm_state(solver, params, n_warm):
 
 
 def _time_chunk(solver, params, state, n_steps):
-    """Wall time per step of one compiled chunk from ``state`` (compiled first, best of 2) and its
-    mean CG iterations."""
+    """Wall time per step of one compiled chunk from ``state`` (compiled first, best of 3: on this
+    2-core machine the same chunk reads up to 1.3x slower from one run to the next) and its mean CG
+    iterations."""
     run = make_chunk(solver.step, n_steps)
     _, diag = jax.block_until_ready(run(state, params))
     best = math.inf
-    for _ in range(2):
+    for _ in range(3):
         t0 = time.perf_counter()
         _, diag = jax.block_until_ready(run(state, params))
         best = min(best, time.perf_counter() - t0)
@@ -182,7 +183,11 @@ def main(argv=None):
             f.write("| " + " | ".join(_fmt(r.get(k, "")) for k in show) + " |\n")
     slopes = plot(rows, os.path.join(a.out, "benchmark.png"))
     for case, s in slopes.items():
-        print(f"{case}: time per step grows as N^{s:.2f} (least squares over the sizes run)")
+        mine = [r for r in rows if r["case"] == case]
+        if len(mine) > 1:  # the pair passes run over the fluid rows: the growth in those too
+            s_rows = np.polyfit(np.log([r["n_fluid"] for r in mine]), np.log([r["step_ms"] for r in mine]), 1)[0]
+            print(f"{case}: time per step grows as N^{s:.2f} in all particles, as n_fluid^{s_rows:.2f} in the fluid "
+                  f"rows (least squares over the sizes run)")
     print(f"wrote {a.out}/benchmark.csv, benchmark.md, benchmark.png")
 
 
