@@ -1,7 +1,7 @@
 """Throughput of the step against particle count, and the step's floor, measured in one process.
 
     python experiments/benchmark.py            # quick: 2-D dam break 3k-18k particles, 3-D tank 2 sizes
-    python experiments/benchmark.py --full     # 2-D up to ~200k particles, 3-D up to ~90k (long)
+    python experiments/benchmark.py --full     # 2-D up to 192k particles, 3-D up to 57k (about 22 min on 2 cores)
 
 For each case (the 2-D Lobovsky H = 300 mm dam break with its gate, and the 3-D still tank) and each
 dx it builds the solver, runs a warm-up chunk (compilation plus ``--warm`` steps), then times one
@@ -37,7 +37,7 @@ from jisph import operators as ops
 from jisph.run import extra_slots, make_chunk
 
 QUICK_2D = (0.01, 0.005, 0.0035)
-FULL_2D = (0.01, 0.005, 0.0035, 0.0025, 0.0015, 0.0011)
+FULL_2D = (0.01, 0.005, 0.0035, 0.0025, 0.0015, 0.0011, 0.001)
 QUICK_3D = (0.04, 0.02)
 FULL_3D = (0.04, 0.02, 0.0133, 0.01, 0.008)
 
@@ -138,7 +138,7 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--full", action="store_true", help="2-D up to ~200k particles, 3-D up to ~90k")
+    ap.add_argument("--full", action="store_true", help="2-D up to 192k particles, 3-D up to 57k")
     ap.add_argument("--warm", type=int, default=20, help="steps run before timing (after compilation)")
     ap.add_argument("--steps", type=int, default=20, help="steps in the timed chunk")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the 1-CG-iteration timing")
