@@ -10,8 +10,8 @@ Only the first ``n_rows`` points get rows (the fluid particles: wall particles n
 own); every point is a candidate neighbour. The build sorts the points by cell (cell size = cutoff +
 skin, so a row's neighbours lie in its 3^dim surrounding cells), reads each row's candidates from the
 sorted order, keeps those within cutoff + skin and packs them into ``capacity`` slots in a fixed order
-(cell by cell, by index within a cell; ``select_kept``), so a rebuild is deterministic. Points outside the grid are
-clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
+(cell by cell, by index within a cell; ``select_kept``), so a rebuild is deterministic. Points outside
+the grid are clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
 (which built rows for every point, walls included): a forced rebuild took 46 ms (2-D dam break, 9.6k
 points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
 """
@@ -159,9 +159,11 @@ def select_kept(keep, capacity: int):
 
     Each group's slots are packed into a 32-bit word (more than one if S > 32); the k-th kept entry
     is located by the words' population counts: the word by comparing k with their running sums, the
-    bit by a binary search on the popcounts of the word's low bits. Elementwise work on (m, capacity), no cumulative sum over
-    the C S candidates and no scatter: XLA:CPU ran the cumsum over the 171 candidates of a 2-D row as
-    a padded reduce-window (5.3 ms at 14.7k rows) and the scatter into the rows took 5.3 ms more.
+    bit by a binary search on the popcounts of the word's low bits. Elementwise work on (m, capacity),
+    no cumulative sum over the C S candidates and no scatter: XLA:CPU ran the cumsum over the 171
+    candidates of a 2-D row as a padded reduce-window (5.3 ms at 14.7k rows) and the scatter into the
+    rows took 5.3 ms more; the forced rebuild at 18k points went from 35 to 12-15 ms, the same lists
+    bit for bit (docs/results.md, throughput).
     """
     m, C0, S0 = keep.shape
     per_group = -(-S0 // 32)  # words per group (1 unless a cell holds more than 32 points)

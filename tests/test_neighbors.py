@@ -58,7 +58,8 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
     np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
 
 
-@pytest.mark.parametrize("groups, slots, capacity", [(9, 19, 40), (125, 10, 161), (1, 31, 5), (2, 32, 64), (10, 3, 7), (9, 45, 100), (3, 70, 90)])
+@pytest.mark.parametrize("groups, slots, capacity",
+                         [(9, 19, 40), (125, 10, 161), (1, 31, 5), (2, 32, 64), (10, 3, 7), (9, 45, 100), (3, 70, 90)])
 def test_select_kept_is_a_stable_compaction(groups, slots, capacity):
     """The k-th output holds the (group, slot) of the k-th True entry of its row in (group, slot)
     order (numpy's nonzero of the flattened row), for rows with none, few, exactly capacity and more
