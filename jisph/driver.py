@@ -226,7 +226,8 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p), p_wall=np.asarray(state.p_wall),
         t=np.asarray(state.t), step=np.asarray(state.step), surface=np.asarray(state.surface),
         nbrs_idx=np.asarray(state.nbrs.idx), nbrs_reference=np.asarray(state.nbrs.reference_position),
-        nbrs_overflow=np.asarray(state.nbrs.overflow),
+        nbrs_overflow=np.asarray(state.nbrs.overflow), nbrs_wall_rows=np.asarray(state.nbrs.wall_rows),
+        nbrs_wall_idx=np.asarray(state.nbrs.wall_idx),
     )
     for k in hist.diagnostics:
         arrays[f"diag_{k}"] = hist.array(k)
@@ -255,7 +256,8 @@ def load_checkpoint(path, solver, params):
         raise ValueError(f"{path}: the checkpoint has {d['x'].shape[0]} fluid particles, the scene file builds "
                          f"{state.x.shape[0]}: not a checkpoint of this run")
     nbrs = state.nbrs.set(idx=jnp.asarray(d["nbrs_idx"]), reference_position=jnp.asarray(d["nbrs_reference"]),
-                          overflow=jnp.asarray(d["nbrs_overflow"]), cell_capacity=info["cell_capacity"])
+                          overflow=jnp.asarray(d["nbrs_overflow"]), cell_capacity=info["cell_capacity"],
+                          wall_rows=jnp.asarray(d["nbrs_wall_rows"]), wall_idx=jnp.asarray(d["nbrs_wall_idx"]))
     state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
                             p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
                             nbrs=nbrs, surface=jnp.asarray(d["surface"]))

@@ -10,7 +10,9 @@ Only the first ``n_rows`` points get rows (the fluid particles: wall particles n
 own); every point is a candidate neighbour. The build sorts the points by cell (cell size = cutoff +
 skin, so a row's neighbours lie in its 3^dim surrounding cells), reads each row's candidates from the
 sorted order, keeps those within cutoff + skin and packs them into ``capacity`` slots in a fixed order
-(cell by cell, by index within a cell; ``select_kept``), so a rebuild is deterministic. Points outside
+(cell by cell, by index within a cell; ``select_kept``), so a rebuild is deterministic. The points
+beyond the rows are walls: the build also lists the rows that have a wall neighbour and those walls
+(``wall_rows``, ``wall_idx``), so that the step runs its wall-pair work over them only. Points outside
 the grid are clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
 (which built rows for every point, walls included): a forced rebuild took 46 ms (2-D dam break, 9.6k
 points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
@@ -30,14 +32,20 @@ from jax import lax
 
 @dataclasses.dataclass(frozen=True)
 class NeighborList:
-    """``idx`` (n_rows, capacity): neighbour indices into the points, padded with n_points;
-    ``reference_position``: the points at the last build; ``overflow``: a capacity was exceeded at
-    the last build; ``cell_capacity``: points a cell may hold (static)."""
+    """``idx`` (n_rows, capacity): neighbour indices into the points, padded with n_points. With
+    ``n_rows`` set, the points beyond the rows are walls, and the wall table lists them again:
+    ``wall_rows`` (R,) the rows that list a wall, ascending, padded with n_rows, and ``wall_idx``
+    (R, wall_capacity) their walls (in ``idx``'s order), padded with n_points (both empty without
+    ``n_rows``). ``reference_position``: the points at the last build;
+    ``overflow``: a capacity was exceeded at the last build; ``cell_capacity``: points a cell may
+    hold (static)."""
 
     idx: jnp.ndarray
     reference_position: jnp.ndarray
     overflow: jnp.ndarray
     cell_capacity: int
+    wall_rows: jnp.ndarray = None
+    wall_idx: jnp.ndarray = None
 
     @property
     def did_buffer_overflow(self):
@@ -51,7 +59,7 @@ class NeighborList:
         return dataclasses.replace(self, **kw)
 
 
-jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow"],
+jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow", "wall_rows", "wall_idx"],
                                  meta_fields=["cell_capacity"])
 
 
@@ -101,37 +109,68 @@ class NeighborSearch(NamedTuple):
         d = points[order][at] - points[:m, None, None, :]
         keep = ((slot < jnp.minimum(cnt, cell_capacity)[..., None]) & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2)
                 & (at != rank[:m, None, None]))
-        return order, st, keep, cell_over
+        # a cell's points are sorted by index (stable sort), so its first slots hold the row points
+        # (index < m) and the rest walls: the walls of a candidate cell are its slots >= rows_in
+        rows_in = None
+        if self.n_rows is not None:
+            rows_in = jax.ops.segment_sum(jnp.ones(m, jnp.int32), lin[:m], num_segments=n_cells)[lin_n]  # (m, C)
+        return order, st, keep, cell_over, rows_in
 
-    def _build(self, points, capacity, cell_capacity):
+    def _build(self, points, capacity, cell_capacity, wall_shape=(0, 0)):
         n = points.shape[0]
-        order, st, keep, cell_over = self._candidates(points, cell_capacity)
-        cell, slot, filled, total = select_kept(keep, capacity)
+        m = self._rows(n)
+        order, st, keep, cell_over, rows_in = self._candidates(points, cell_capacity)
+        words, per_group = pack_words(keep)
+        cell, slot, filled, total = select_words(words, capacity, per_group)
         idx = jnp.where(filled, order[jnp.clip(jnp.take_along_axis(st, cell, axis=1) + slot, 0, n - 1)], n)
-        return NeighborList(idx, points, jnp.any(total > capacity) | cell_over, cell_capacity)
+        if rows_in is None:
+            empty = jnp.zeros((0,), jnp.int32)
+            return NeighborList(idx, points, jnp.any(total > capacity) | cell_over, cell_capacity, empty, empty.reshape(0, 0))
+        # the wall table: each cell's word less its row bits, compacted for the rows that list a wall
+        first_bit = 32 * jnp.arange(per_group, dtype=jnp.int32)  # slot of each word's bit 0
+        n_low = jnp.clip(jnp.repeat(rows_in, per_group, axis=1) - jnp.tile(first_bit, rows_in.shape[1]), 0, 32)
+        low = jnp.where(n_low >= 32, jnp.uint32(0xFFFFFFFF), (jnp.uint32(1) << n_low.astype(jnp.uint32)) - jnp.uint32(1))
+        wall_words = words & ~low
+        n_walls = jnp.sum(lax.population_count(wall_words).astype(jnp.int32), axis=1)
+        n_wall_rows, wall_capacity = wall_shape
+        has = n_walls > 0
+        wall_rows = jnp.nonzero(has, size=n_wall_rows, fill_value=m)[0].astype(jnp.int32)
+        pick = lambda v: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])[wall_rows]  # padding row: no walls
+        w_cell, w_slot, w_filled, _ = select_words(pick(wall_words), wall_capacity, per_group)
+        wall_idx = jnp.where(w_filled, order[jnp.clip(jnp.take_along_axis(pick(st), w_cell, axis=1) + w_slot, 0, n - 1)], n)
+        over = (jnp.any(total > capacity) | cell_over | (jnp.sum(has) > n_wall_rows)
+                | (jnp.max(n_walls) > wall_capacity))
+        return NeighborList(idx, points, over, cell_capacity, wall_rows, wall_idx)
 
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
         """A list sized for ``points`` (outside jit): capacities = the largest current counts times
-        ``capacity_multiplier``, plus ``extra_capacity`` neighbour slots."""
+        ``capacity_multiplier``, plus ``extra_capacity`` neighbour slots (also wall slots); room for
+        twice the rows that now list a wall, plus 16 ``extra_capacity`` (wetting a wall is a large
+        change: a dam break's 702 rows by the walls at dx = 5 mm become about 1500)."""
         points = jnp.asarray(points)
         n = points.shape[0]
         c = np.clip(np.floor((np.asarray(points) - self.lo) / self.cell).astype(np.int64), 0, np.asarray(self.shape) - 1)
         _, per_cell = np.unique(c, axis=0, return_counts=True)
         cell_capacity = int(math.ceil(per_cell.max() * self.capacity_multiplier)) + 1 + extra_capacity // 4
-        most = int(_most_neighbours(self, points, cell_capacity)) if self._rows(n) else 0
+        m = self._rows(n)
+        most, most_walls, wall_rows = (int(v) for v in _most_neighbours(self, points, cell_capacity)) if m else (0, 0, 0)
         capacity = max(1, int(math.ceil(most * self.capacity_multiplier)) + extra_capacity)
-        return _build(self, points, capacity, cell_capacity)
+        wall_shape = (0, 0)
+        if self.n_rows is not None:
+            wall_shape = (min(m, 2 * wall_rows + 16 * extra_capacity + 8),
+                          min(capacity, max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
+        return _build(self, points, capacity, cell_capacity, wall_shape)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: the same list if no point moved more than skin/2 since the last build, else a
         rebuild with the same capacities."""
         moved = jnp.max(jnp.sum((points - nbrs.reference_position) ** 2, -1)) > (0.5 * self.skin) ** 2
-        cap, cell_cap = nbrs.idx.shape[1], nbrs.cell_capacity
-        return jax.lax.cond(moved, lambda p: self._build(p, cap, cell_cap), lambda p: nbrs, points)
+        cap, cell_cap, wall_shape = nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape
+        return jax.lax.cond(moved, lambda p: self._build(p, cap, cell_cap, wall_shape), lambda p: nbrs, points)
 
     def rebuild(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: always rebuild (same capacities); for benchmarks."""
-        return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity)
+        return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape)
 
 
 def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3,
@@ -165,12 +204,25 @@ def select_kept(keep, capacity: int):
     rows took 5.3 ms more; the forced rebuild at 18k points went from 35 to 12-15 ms, the same lists
     bit for bit (docs/results.md, throughput).
     """
+    words, per_group = pack_words(keep)
+    return select_words(words, capacity, per_group)
+
+
+def pack_words(keep):
+    """``keep`` (m, C, S) bool -> (words (m, C per_group) uint32, per_group): each group's slots as
+    bits, per_group = ceil(S / 32) words per group (slot s in word s // 32, bit s % 32)."""
     m, C0, S0 = keep.shape
     per_group = -(-S0 // 32)  # words per group (1 unless a cell holds more than 32 points)
     if per_group > 1:
         keep = jnp.pad(keep, ((0, 0), (0, 0), (0, 32 * per_group - S0))).reshape(m, C0 * per_group, 32)
-    _, C, S = keep.shape
-    words = jnp.sum(keep.astype(jnp.uint32) << jnp.arange(S, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)  # (m, C)
+    S = keep.shape[2]
+    words = jnp.sum(keep.astype(jnp.uint32) << jnp.arange(S, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)
+    return words, per_group
+
+
+def select_words(words, capacity: int, per_group: int):
+    """``select_kept`` on packed words (m, G per_group): (group, slot, filled, counts)."""
+    m, C = words.shape
     per_word = lax.population_count(words).astype(jnp.int32)
     upto = jnp.cumsum(per_word, axis=1)  # kept entries in groups 0..c
     k = jnp.arange(capacity, dtype=jnp.int32)
@@ -196,15 +248,20 @@ def select_kept(keep, capacity: int):
 
 @functools.partial(jax.jit, static_argnums=(0, 2))
 def _most_neighbours(search: NeighborSearch, points, cell_capacity):
-    """The most candidates within cutoff + skin of any row (sizes the list in ``allocate``); jitted
-    once per search and shapes (run op by op it took ~5 s of every solver's set-up)."""
-    _, _, keep, _ = search._candidates(points, cell_capacity)
-    return jnp.max(jnp.sum(keep, axis=(1, 2)))
+    """The most candidates within cutoff + skin of any row, the most of them walls and the rows that
+    have a wall candidate (sizes the list in ``allocate``); jitted once per search and shapes (run op
+    by op it took ~5 s of every solver's set-up)."""
+    _, _, keep, _, rows_in = search._candidates(points, cell_capacity)
+    if rows_in is None:
+        n_walls = jnp.zeros(keep.shape[0], jnp.int32)
+    else:
+        n_walls = jnp.sum(keep & (jnp.arange(keep.shape[2]) >= rows_in[..., None]), axis=(1, 2))
+    return jnp.max(jnp.sum(keep, axis=(1, 2))), jnp.max(n_walls), jnp.sum(n_walls > 0)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 2, 3))
-def _build(search: NeighborSearch, points, capacity, cell_capacity):
-    return search._build(points, capacity, cell_capacity)
+@functools.partial(jax.jit, static_argnums=(0, 2, 3, 4))
+def _build(search: NeighborSearch, points, capacity, cell_capacity, wall_shape):
+    return search._build(points, capacity, cell_capacity, wall_shape)
 
 
 def brute_force_neighbors(points: np.ndarray, cutoff: float) -> list[set[int]]:

@@ -230,9 +230,12 @@ def renormalisation(p: Pairs, vj, det_min=1e-3, max_gain=None):
 def gradient(p: Pairs, vj, fi, fj, L=None):
     """grad f_i = [L_i] sum_j V_j (f_j - f_i) grad W_ij for scalar f (paired fj of shape (n, K))."""
     g = jnp.einsum("nk,nkd->nd", vj * (fj - fi[:, None]), p.gradw)
-    if L is not None:
-        g = jnp.einsum("nde,ne->nd", L, g)
-    return g
+    return g if L is None else renormalised(L, g)
+
+
+def renormalised(L, g):
+    """L g per row: the renormalisation (``renormalisation``) applied to a gradient sum (n, dim)."""
+    return jnp.einsum("nde,ne->nd", L, g)
 
 
 def vector_gradient(p: Pairs, vj, ui, uj, L=None):

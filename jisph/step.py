@@ -182,7 +182,8 @@ class StepContext:
 
     def _wall_velocity(self):
         dry = self.marker_dry
-        um = self.to_walls(self.marker_weight[..., None] * self.u[:, None, :]) / self.marker_completeness_safe[:, None]
+        u_rows = ops.gather(self.u, self.wall_rows)
+        um = self.to_walls(self.marker_weight[..., None] * u_rows[:, None, :]) / self.marker_completeness_safe[:, None]
         U = self.wall_u
         if self.config.wall_velocity == "no_slip":
             uw = 2.0 * U - um
@@ -341,16 +342,36 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         v_fluid = jnp.where(pf.mask & is_fluid_j, volume, 0.0).astype(dtype)
         v_all = v_fluid + jnp.where(pf.mask & is_wall_j, ops.gather(vol_w, idx_wall_local), 0.0)
 
+        # The wall table: the rows that list a wall neighbour (wall_rows, R of them, padded with
+        # n_f) and those walls (R, Kw). Everything that concerns wall pairs only (markers, the
+        # Neumann data, the free-surface veto, the wall guard) runs over it instead of over every
+        # row's K slots (2-D dam break at dx 5 mm: 702 of 7200 rows list a wall, 6210 wall pairs
+        # against 288k slots). ``at_rows`` gathers row values for it, ``to_rows`` adds its row
+        # sums back into the rows.
+        wr = nbrs.wall_rows
+        is_w = nbrs.wall_idx < n_f + n_w
+        wl = jnp.where(is_w, nbrs.wall_idx - n_f, n_w)  # gathers from wall arrays
+
+        def at_rows(v):
+            return ops.gather(v, wr)
+
+        def to_rows(row_values):
+            return jax.ops.segment_sum(row_values, wr, num_segments=n_f + 1, indices_are_sorted=True)[:n_f]
+
+        x_r = at_rows(x)
+        wall_pairs = ops.pairs(x_r, pts, nbrs.wall_idx, kernel, h, valid=is_w)
+        v_w = jnp.where(wall_pairs.mask, ops.gather(vol_w, wl), 0.0)
+
         # markers: the fluid seen by the marker of wall w are the fluid rows that list w as a
         # neighbour (within cutoff + skin of X_w); their kernel weights at X'_w are scattered to w.
         # This keeps markers out of the neighbour list (in 3-D corners many markers coincide).
-        d_m = ops.gather(xm, idx_wall_local) - x[:, None, :]
+        d_m = ops.gather(xm, wl) - x_r[:, None, :]
         r_m = jnp.sqrt(jnp.sum(d_m**2, -1) + (1e-6 * dx) ** 2)
-        w_m = jnp.where(is_wall_j, kernel.w(r_m, h), 0.0) * volume
+        w_m = jnp.where(is_w, kernel.w(r_m, h), 0.0) * volume
 
-        def to_walls(pair_values):
+        def to_walls(pair_values):  # sums over the wall table's pairs of each wall particle
             flat = pair_values.reshape((-1,) + pair_values.shape[2:])
-            return jax.ops.segment_sum(flat, idx_wall_local.reshape(-1), num_segments=n_w + 1)[:n_w]
+            return jax.ops.segment_sum(flat, wl.reshape(-1), num_segments=n_w + 1)[:n_w]
 
         compl_m = to_walls(w_m)
         dry_m = compl_m < config.dry_threshold
@@ -368,11 +389,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # (in a 3-D tank corner div r read 2.47 against the 2.4 threshold; 2.16 without the dry walls),
         # and a splash touching only dry walls would be an interior row without fluid neighbours.
         wet_j = ops.gather(~dry_m, idx_wall_local)
-        n_pair = ops.gather(nw, idx_wall_local)  # (n_f, K, dim)
-        uw_pair = ops.gather(uw, idx_wall_local)
+        # wall-pair data, on the wall table (R, Kw)
+        wet_w = ops.gather(~dry_m, wl)
+        n_pair = ops.gather(nw, wl)  # (R, Kw, dim)
+        uw_pair = ops.gather(uw, wl)
         # u^n relative to the wall, and pairs faster than sqrt(g dx) (Froude number on dx above 1):
         # for the surface test, the marker offset and N_iw below
-        ui_rel = u[:, None, :] - uw_pair
+        ui_rel = at_rows(u)[:, None, :] - uw_pair
         fast = jnp.sum(ui_rel**2, -1) > g_mag * dx
         v_wet = jnp.where(is_wall_j & ~wet_j, 0.0, v_all)
         ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
@@ -399,16 +422,17 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # of a wet wall particle within 1.5 dx (within 45 degrees of it) whose wall faces the
             # particle (n_w . n < -1/2). At a waterline beside a wall the normal is along the wall
             # (n_w . n ~ 0), and above a floor it is along the floor's normal: neither is vetoed.
-            to_sp = ops.gather(xw + surface_offset, idx_wall_local) - x[:, None, :]
+            to_sp = ops.gather(xw + surface_offset, wl) - x_r[:, None, :]
             dist_sp = jnp.sqrt(jnp.sum(to_sp**2, -1) + (1e-6 * dx) ** 2)
-            ahead = jnp.sum(to_sp * normal_fluid[:, None, :], -1) > 0.7 * dist_sp
-            facing = jnp.sum(n_pair * normal_fluid[:, None, :], -1) < -0.5
+            normal_r = at_rows(normal_fluid)
+            ahead = jnp.sum(to_sp * normal_r[:, None, :], -1) > 0.7 * dist_sp
+            facing = jnp.sum(n_pair * normal_r[:, None, :], -1) < -0.5
             # Only in slow, well-filled water, where the gap is the lattice's: a fast row (spray, a
             # sheet running along a wall, faster than sqrt(g dx) relative to it) or a sparse one
             # (rho/rho_lat < 0.75: a sheet a particle or two thick) is a real free surface beside a
             # wall and keeps its flag, as before the veto.
-            gap = jnp.any(pf.mask & is_wall_j & wet_j & facing & ahead & ~fast & (dist_sp < 1.5 * dx), axis=1)
-            gap = gap & (ratio_wet >= 0.75)
+            gap_w = jnp.any(wall_pairs.mask & wet_w & facing & ahead & ~fast & (dist_sp < 1.5 * dx), axis=1)
+            gap = (to_rows(gap_w.astype(jnp.int32)) > 0) & (ratio_wet >= 0.75)
             # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads
             # compressed: at dx = 20 mm a particle a spacing from that disc had rho/rho_lat 0.79 and
             # div r 1.38 (clumps read 1.0-1.24)
@@ -418,11 +442,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         L = ops.renormalisation(pf, v_all, max_gain=config.max_gradient_gain)
         a_all = 2.0 * v_all * pf.f  # a_ij = 4 m F / (rho_i + rho_j) with rho = rho0
         a_f = jnp.where(is_fluid_j, a_all, 0.0)
-        a_w = a_all - a_f
+        a_w = 2.0 * v_w * wall_pairs.f  # the wall pairs' (on the wall table)
 
         # pair data for wall neighbours (n_pair, uw_pair: above)
-        aw_pair = ops.gather(aw, idx_wall_local)
-        xw_minus_xi = -pf.xij
+        aw_pair = ops.gather(aw, wl)
+        xw_minus_xi = -wall_pairs.xij
         hydro = rho0 * jnp.sum((g_j - aw_pair) * xw_minus_xi, -1)  # H_iw
         # Eliminating a wall pair whose marker is dry (no fluid at the marker to say what the pressure
         # along the wall is) keeps only the Neumann part of H_iw, rho0 ((g - a_w).n) (n.(x_w - x_i)).
@@ -436,9 +460,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # above a still tank's corner carry the hydrostatic field its gradient needs (Neumann part
         # alone: the 10 mm tank with h/dx 1.0 drifted to 0.09 m/s in 2 s, the 10 s tanks to 0.35
         # m/s in 2-D and 0.49 m/s in 3-D, against 1e-5 to 9e-3 m/s with the full offset).
-        dry_pair_m = ops.gather(dry_m, idx_wall_local)
+        dry_pair_m = ops.gather(dry_m, wl)
         hydro_normal = rho0 * jnp.sum((g_j - aw_pair) * n_pair, -1) * jnp.sum(n_pair * xw_minus_xi, -1)
-        water_body_pair = ~fast & (ratio_wet >= 0.5)[:, None]
+        surface_r = at_rows(surface)
+        water_body_pair = ~fast & at_rows(ratio_wet >= 0.5)[:, None]
         hydro_elim = jnp.where(dry_pair_m & ~water_body_pair, hydro_normal, hydro)
         # The same extrapolation from a fast free-surface particle (spray, a sheet running up a wall:
         # its pressure is the surface value, not a hydrostatic field) into a wet marker: only the
@@ -446,7 +471,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # Neumann part alone for every surface row its corners moved at 0.026 m/s against < 0.014).
         # "Fast" uses u^n relative to the wall (u^n, not u*: the body-force part of u* is already in
         # H_iw, dp/dn = (rho0/dt)(u* - U^{n+1}).n).
-        fast_surface_pair = surface[:, None] & fast
+        fast_surface_pair = surface_r[:, None] & fast
         hydro_marker = jnp.where(fast_surface_pair, hydro_normal, hydro)
         # A ceiling (a wall whose normal has the effective gravity's direction: a lid, an overhang)
         # does not hold free-surface water up. The hydrostatic offset there is negative, -rho0 g d,
@@ -459,7 +484,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             ceiling_surface_pair = jnp.zeros_like(fast)
         else:
             ceiling = jnp.sum((g_j - aw_pair) * n_pair, -1) > 0.1 * g_mag
-            ceiling_surface_pair = surface[:, None] & ceiling
+            ceiling_surface_pair = surface_r[:, None] & ceiling
             hydro_elim = jnp.where(ceiling_surface_pair, 0.0, hydro_elim)
             hydro_marker = jnp.where(ceiling_surface_pair, 0.0, hydro_marker)
 
@@ -467,7 +492,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         ctx = StepContext(
             config=config, dtype=dtype, dx=dx, dt=dt, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
             volume=volume, marker_weight=w_m, marker_completeness_safe=compl_safe, marker_dry=dry_m, to_walls=to_walls,
-            wall_u=uw, wall_n=nw,
+            wall_u=uw, wall_n=nw, wall_rows=wr,
             idx_fluid_only=idx_fluid_only, idx_wall_local=idx_wall_local, is_wall_j=is_wall_j,
             normal_fluid=normal_fluid, near_surf=near_surf, grad_c=grad_c, surface=surface,
         )
@@ -504,14 +529,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # and the row's own velocity damps the still tanks' surface modes that the smoother
             # marker velocity lets grow (10 s still tanks, marker velocity everywhere: 2-D dx 10
             # mm 0.044 m/s, 3-D dx 20 mm 0.52 m/s; "curved": 0.014 and 0.013).
-            u_mk = to_walls(w_m[..., None] * u[:, None, :]) / compl_safe[:, None]
-            un_mk = ops.gather(jnp.sum((u_mk - uw) * nw, -1), idx_wall_local)
+            u_mk = to_walls(w_m[..., None] * at_rows(u)[:, None, :]) / compl_safe[:, None]
+            un_mk = ops.gather(jnp.sum((u_mk - uw) * nw, -1), wl)
             use_mk = ~(dry_pair_m | fast_surface_pair)
             if config.wall_flux_velocity == "curved":
-                use_mk = use_mk & ops.gather(curved_solid_w, idx_wall_local)
+                use_mk = use_mk & ops.gather(curved_solid_w, wl)
             u_n = jnp.where(use_mk, un_mk, u_n)
         receding = jnp.sum(uw_pair * n_pair, -1) < 0.0
-        one_sided = receding | (surface[:, None] & fast) | ceiling_surface_pair
+        one_sided = receding | (surface_r[:, None] & fast) | ceiling_surface_pair
         u_n = jnp.where(one_sided, jnp.minimum(u_n, 0.0), u_n)
         no_pen = (rho0 / dt) * u_n * jnp.sum(n_pair * xw_minus_xi, -1)  # N_iw
         # the Dirichlet value of surface rows (Config.surface_pressure): a uniform value shifts the
@@ -529,7 +554,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         surface_j = ops.gather(surface, idx_fluid_only) & is_fluid_j
         p_surf_j = ops.gather(p_surf, idx_fluid_only)
         diag_f = ops.row_sum(a_f)
-        diag = diag_f + (ops.row_sum(a_w) if not mvmrg else 0.0)
+        aw_sum = to_rows(ops.row_sum(a_w))
+        diag = diag_f + (aw_sum if not mvmrg else 0.0)
         diag = diag + 1e-6 * ops.row_sum(a_all)  # a tiny shift: no row is exactly singular
         # a Dirichlet row is diag p = diag p_surf; a row without neighbours gets the scale 1/dx^2
         # (a floor of 1e-30 overflowed the adjoint solve's derivative in float32)
@@ -564,9 +590,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
         def marker_values(p_fluid):
             if corrected:  # Shepard of p_k + rho0 (g - a_w).(X_w - x_k): exact for hydrostatics
-                pw = to_walls(w_m * (p_fluid[:, None] + hydro_marker)) / compl_safe
+                pw = to_walls(w_m * (at_rows(p_fluid)[:, None] + hydro_marker)) / compl_safe
             else:
-                pw = to_walls(w_m * p_fluid[:, None]) / compl_safe
+                pw = to_walls(w_m * at_rows(p_fluid)[:, None]) / compl_safe
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
             return jnp.where(dry_m, 0.0, pw), dry_m
 
@@ -586,7 +612,6 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 # markers' correction by sum a_w / sum a_f; scaled so that it amplifies at most
                 # mvmrg_correction_gain times (rows with fluid share >= 1 / (1 + gain) untouched)
                 # (safe division: a row without wall pairs divides by 1, so no 0 * inf in the derivative)
-                aw_sum = ops.row_sum(a_w)
                 has_walls = aw_sum > 1e-6 * (diag_f + aw_sum)
                 share = config.mvmrg_correction_gain * diag_f / jnp.where(has_walls, aw_sum, 1.0)
                 corr_scale = jnp.where(has_walls, jnp.minimum(1.0, share), 1.0)
@@ -599,15 +624,15 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
             def correction(p_iter):  # c_iw = P_w - p_i - H_iw from the markers of a pressure iterate
                 pw, _ = marker_values(p_iter)
-                pw_pair = ops.gather(pw, idx_wall_local)
-                c = jnp.where(dry_pair_m | ~is_wall_j, 0.0, pw_pair - p_iter[:, None] - hydro_elim)
-                return corr_scale[:, None] * c
+                pw_pair = ops.gather(pw, wl)
+                c = jnp.where(dry_pair_m | ~is_w, 0.0, pw_pair - at_rows(p_iter)[:, None] - hydro_elim)
+                return at_rows(corr_scale)[:, None] * c
 
             # lagged: the first solve already carries the correction from the last step's pressure
-            rhs = rhs_fixed + ops.row_sum(a_w * (hydro_elim + no_pen))
+            rhs = rhs_fixed + to_rows(ops.row_sum(a_w * (hydro_elim + no_pen)))
             if config.mvmrg_lagged:
                 corr = correction(state.p)
-                p, info = solve(rhs + ops.row_sum(a_w * corr), p0)
+                p, info = solve(rhs + to_rows(ops.row_sum(a_w * corr)), p0)
             else:
                 corr = jnp.zeros_like(a_w)
                 p, info = solve(rhs, p0)
@@ -615,14 +640,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             for _ in range(config.mvmrg_sweeps):
                 c_new = correction(p)
                 corr = config.sweep_relaxation * c_new + (1.0 - config.sweep_relaxation) * corr
-                p, info = solve(rhs + ops.row_sum(a_w * corr), p)
+                p, info = solve(rhs + to_rows(ops.row_sum(a_w * corr)), p)
                 iters = iters + info.iterations
-            p_wall_pair = p[:, None] + hydro_elim + no_pen + corr
+            p_wall_pair = at_rows(p)[:, None] + hydro_elim + no_pen + corr
         else:
             pw_old, _ = marker_values(state.p)
-            pw_pair = ops.gather(pw_old, idx_wall_local)
+            pw_pair = ops.gather(pw_old, wl)
             p_wall_pair = pw_pair + no_pen
-            rhs = rhs_fixed + ops.row_sum(a_w * p_wall_pair)
+            rhs = rhs_fixed + to_rows(ops.row_sum(a_w * p_wall_pair))
             p, info = solve(rhs, p0)
             iters = info.iterations
 
@@ -632,9 +657,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             # no fluid suction in the momentum equation (Config docs); the wall values keep their
             # offset from their row's pressure, which carries the hydrostatic and Neumann data
             p_f = jnp.maximum(p, 0.0)
-            p_wall_pair = p_wall_pair + (p_f - p)[:, None]
-        pj = jnp.where(is_wall_j, p_wall_pair, ops.gather(p_f, idx_fluid_only))
-        grad_p = ops.gradient(pf, v_all, p_f, pj, L)
+            p_wall_pair = p_wall_pair + at_rows(p_f - p)[:, None]
+        # the sum over fluid pairs (all K slots) plus the wall pairs' (on the wall table), then L
+        grad_sum = (ops.gradient(pf, v_fluid, p_f, ops.gather(p_f, idx_fluid_only))
+                    + to_rows(ops.gradient(wall_pairs, v_w, at_rows(p_f), p_wall_pair)))
+        grad_p = ops.renormalised(L, grad_sum)
         u_new = u_star - dt * grad_p / rho0
 
         # 6. positions and position corrections
@@ -650,17 +677,19 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # nearest wall particle's plane alone would also claim fluid beside the corner.
         t_new = ((state.step + 1) * dt).astype(dtype)  # no float32 drift from summing dt
         xw1, uw1, _ = wall_state(t_new)  # walls at the step's end
-        sp_pair = ops.gather(xw1 + surface_offset if any_moving else surface_points, idx_wall_local)
-        xw_pair = ops.gather(xw1, idx_wall_local)
+        # (on the wall table: rows without a wall neighbour are not moved)
+        sp_pair = ops.gather(xw1 + surface_offset if any_moving else surface_points, wl)
+        xw_pair = ops.gather(xw1, wl)
         # the cell reaches out along the normal to the surface when the surface lies beyond the cell
         # face (an off-grid wall: the surface of a first-layer particle can be up to dx from it)
         tol = 0.5 * dx * (1 + 1e-4)
-        reach_hi_pair = ops.gather(reach_hi, idx_wall_local)
-        reach_lo_pair = ops.gather(reach_lo, idx_wall_local)
+        reach_hi_pair = ops.gather(reach_hi, wl)
+        reach_lo_pair = ops.gather(reach_lo, wl)
 
-        def plane_guard(x_new, u_new, walls_j):
+        def plane_guard(x_all, u_all, walls_j):
             """(x, u, inside, depth): particles put back on the surface plane of the wall particles
-            ``walls_j`` (a pair mask) they are inside of."""
+            ``walls_j`` (a mask on the wall table) they are inside of."""
+            x_new, u_new = at_rows(x_all), at_rows(u_all)
             off_new = x_new[:, None, :] - xw_pair
             in_cell = walls_j & jnp.all((off_new <= tol + reach_hi_pair) & (-off_new <= tol + reach_lo_pair), axis=-1)
             behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
@@ -687,14 +716,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             inside = inside | tip_inside
             depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
             n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
-            uw1_in = ops.gather(uw1, jnp.take_along_axis(idx_wall_local, k_in[:, None], 1)[:, 0])
+            uw1_in = ops.gather(uw1, jnp.take_along_axis(wl, k_in[:, None], 1)[:, 0])
             u_rel_n = jnp.sum((u_new - uw1_in) * n_in, -1)
             if config.wall_guard:
-                x_new = x_new + depth_in[:, None] * n_in
-                u_new = jnp.where((inside & (u_rel_n < 0))[:, None], u_new - u_rel_n[:, None] * n_in, u_new)
-            return x_new, u_new, inside, depth_in
+                x_all = x_all + to_rows(depth_in[:, None] * n_in)
+                u_all = u_all + to_rows(jnp.where((inside & (u_rel_n < 0))[:, None], -(u_rel_n[:, None] * n_in), 0.0))
+            return x_all, u_all, to_rows(inside.astype(jnp.int32)) > 0, to_rows(depth_in)
 
-        x_new, u_new, inside, pen = plane_guard(x_new, u_new, is_wall_j)  # pen: before the wall guard
+        x_new, u_new, inside, pen = plane_guard(x_new, u_new, is_w)  # pen: before the wall guard
         if config.wall_guard and curved_grids:
             # Curved solids: the cells and planes of the wall particles follow the surface only to
             # within a spacing's curvature (the 3-D bunny at dx 20 mm, still water: particles 0.7 and
@@ -720,7 +749,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # outward normal points down, and a particle 1.9 mm from the bunny was pushed 1.4 mm into the
         # floor (3-D drop, t = 0.41 s). So the flat solids' planes are applied dim - 1 times more.
         if config.wall_guard:
-            flat_j = is_wall_j & ~ops.gather(curved_w, idx_wall_local)
+            flat_j = is_w & ~ops.gather(curved_w, wl)
             for _ in range(dim - 1):
                 x_new, u_new, inside_k, _ = plane_guard(x_new, u_new, flat_j)
                 inside = inside | inside_k

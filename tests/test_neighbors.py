@@ -56,6 +56,43 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
     assert all(r <= g for r, g in zip(ref, got)) and all(len(r) for r in ref[:3])
     again = search.rebuild(jnp.asarray(pts), nbrs)
     np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
+    np.testing.assert_array_equal(np.asarray(again.wall_idx), np.asarray(nbrs.wall_idx))
+
+
+def test_the_wall_table_lists_each_rows_walls():
+    """Points beyond the rows are walls: ``wall_rows`` are exactly the rows listing a wall, and
+    ``wall_idx`` their walls in the row's order; the rows themselves are unchanged (same sets as brute
+    force); overflow of either capacity of the table is flagged."""
+    rng = np.random.default_rng(3)
+    n_rows = 300
+    pts = rng.uniform(0, 0.3, size=(700, 2))
+    pts[n_rows:, 1] *= 0.2  # walls: a band at the bottom, so some rows have none
+    search = make_neighbor_search([0, 0], [0.3, 0.3], 0.03, 0.005, n_rows=n_rows)
+    nbrs = search.allocate(jnp.asarray(pts))
+    idx, n = np.asarray(nbrs.idx), len(pts)
+    is_wall = (idx >= n_rows) & (idx < n)
+    n_walls = is_wall.sum(1)
+    assert n_walls.max() > 1 and (n_walls == 0).any()
+    ref = brute_force_neighbors(pts, 0.03)[:n_rows]
+    assert all(r <= g for r, g in zip(ref, _sets(idx, n)))
+    rows = np.asarray(nbrs.wall_rows)
+    listed = rows[rows < n_rows]
+    np.testing.assert_array_equal(listed, np.nonzero(n_walls)[0])
+    assert np.all(rows[len(listed):] == n_rows)
+    table = np.asarray(nbrs.wall_idx)
+    for r, row in zip(listed, table):
+        np.testing.assert_array_equal(row[: n_walls[r]], idx[r][is_wall[r]])
+        assert np.all(row[n_walls[r]:] == n)
+    assert np.all(table[len(listed):] == n)
+    # a table one row short, or one wall too narrow, overflows; the allocated one does not
+    p = jnp.asarray(pts)
+    assert not bool(search.rebuild(p, nbrs).did_buffer_overflow)
+    short = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed) - 1], wall_idx=nbrs.wall_idx[: len(listed) - 1])
+    assert bool(search.rebuild(p, short).did_buffer_overflow)
+    narrow = nbrs.set(wall_idx=nbrs.wall_idx[:, : n_walls.max() - 1])
+    assert bool(search.rebuild(p, narrow).did_buffer_overflow)
+    exact = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed)], wall_idx=nbrs.wall_idx[: len(listed), : n_walls.max()])
+    assert not bool(search.rebuild(p, exact).did_buffer_overflow)
 
 
 @pytest.mark.parametrize("groups, slots, capacity",
