@@ -31,7 +31,7 @@ import numpy as np
 from jisph import driver, io
 from jisph.geometry import body_clearance, inside_count
 from jisph.plotting import plot_run
-from jisph.run import RunFailed
+from jisph.run import RunFailed, enable_compilation_cache
 from jisph.scenefile import load_scene_file
 from jisph.sensors import wall_surface_pressure
 
@@ -49,6 +49,7 @@ def main():
     ap.add_argument("--average", type=float, default=1.0,
                     help="seconds before the last snapshot over which the bunny's mean pressure is compared too")
     a = ap.parse_args()
+    enable_compilation_cache()  # a repeated run loads its compiled step (JISPH_COMPILATION_CACHE=off: not)
     run_dir = os.path.join(a.out, "run")
     saved = a.resume or a.check_only
     spec = load_scene_file(os.path.join(run_dir, "scene.toml") if saved else a.scene, [] if saved else a.overrides)

@@ -181,6 +181,7 @@ def main(argv=None):
                     help="number the realisations from this seed (extends an ensemble in the same --out: the "
                          "ensemble is taken over every realisation_*/summary.json found there)")
     a = ap.parse_args(argv)
+    jisph.enable_compilation_cache()  # a repeated run loads its compiled step (JISPH_COMPILATION_CACHE=off: not)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
     import tomllib

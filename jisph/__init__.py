@@ -14,13 +14,13 @@ if _os.environ.get("JISPH_KEEP_XLA_FLAGS") != "1" and "xla_cpu_experimental_ynn_
 
 from . import effects, geometry, kernels, neighbors, operators, pressure, scenes, sensors
 from .config import Config, time_step
-from .run import History, RunFailed, rollout, simulate
+from .run import History, RunFailed, enable_compilation_cache, rollout, simulate
 from .scene import Body, Scene, Sensor
 from .state import Diagnostics, Params, State
 from .step import Solver, default_params, make_solver
 
 __all__ = [
     "Body", "Config", "Diagnostics", "History", "Params", "RunFailed", "Scene", "Sensor", "Solver", "State",
-    "default_params", "effects", "geometry", "kernels", "make_solver", "neighbors", "operators", "pressure",
+    "default_params", "effects", "enable_compilation_cache", "geometry", "kernels", "make_solver", "neighbors", "operators", "pressure",
     "rollout", "scenes", "sensors", "simulate", "time_step",
 ]

@@ -309,6 +309,10 @@ def cmd_plot(a):
 
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
+    if a.command in ("run", "calibrate"):
+        from .run import enable_compilation_cache
+
+        enable_compilation_cache()  # a repeated run loads its compiled step (JISPH_COMPILATION_CACHE=off: not)
     if a.command == "scenes":
         return cmd_scenes()
     if a.command == "run":

@@ -145,8 +145,9 @@ class NeighborSearch(NamedTuple):
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
         """A list sized for ``points`` (outside jit): capacities = the largest current counts times
         ``capacity_multiplier``, plus ``extra_capacity`` neighbour slots (also wall slots); room for
-        twice the rows that now list a wall, plus 16 ``extra_capacity`` (wetting a wall is a large
-        change: a dam break's 702 rows by the walls at dx = 5 mm become about 1500)."""
+        twice the rows that now list a wall, plus 16 ``extra_capacity`` (the flow wets more wall: the
+        2-D dam break at dx = 5 mm starts with 702 such rows, and its table of 1412 held every later
+        state to t* 7 without a re-allocation)."""
         points = jnp.asarray(points)
         n = points.shape[0]
         c = np.clip(np.floor((np.asarray(points) - self.lo) / self.cell).astype(np.int64), 0, np.asarray(self.shape) - 1)

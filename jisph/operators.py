@@ -299,6 +299,7 @@ __all__ = [
     "divergence",
     "position_divergence",
     "renormalisation",
+    "renormalised",
     "small_det",
     "small_inv",
     "symmetric_eigenvalues",

@@ -15,6 +15,7 @@ _XLA_CACHE = tempfile.mkdtemp(prefix="jisph-tests-xla-")
 atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+os.environ["JISPH_COMPILATION_CACHE"] = _XLA_CACHE  # what jisph.enable_compilation_cache (jisph run) takes
 
 
 @pytest.fixture(scope="session")

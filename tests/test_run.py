@@ -1,5 +1,9 @@
 """The run loop: neighbour-list overflow is repaired by re-allocation, never by dropping neighbours;
 float64 is available and agrees with float32."""
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -145,3 +149,22 @@ def test_simulate_runs_exactly_the_steps_asked_for():
     out, hist = jisph.simulate(solver, solver.init(params), params, 25, chunk=10, snapshot_every=1)
     assert int(out.step) == 25 and len(hist.array("t")) == 25 and len(hist.snapshots) == 3
     np.testing.assert_allclose(hist.snapshots[-1]["t"], 25 * solver.dt, rtol=1e-6)
+
+
+def test_the_compilation_cache_keeps_a_compiled_program_for_the_next_process(tmp_path):
+    """enable_compilation_cache: a first process writes its compiled program to the directory, a
+    second one computes the same value with it there; JISPH_COMPILATION_CACHE=off leaves it off."""
+    code = ("import jax, jax.numpy as jnp, jisph; ev = []; "
+            "jax.monitoring.register_event_listener(lambda name, **kw: ev.append(name)); "
+            "d = jisph.enable_compilation_cache(%r, min_compile_seconds=0); "
+            "print(d, float(jax.jit(lambda x: jnp.sin(x) * jnp.cos(x) + 2.0)(0.7)), "
+            "'/jax/compilation_cache/cache_hits' in ev)")
+    env = {k: v for k, v in os.environ.items() if k != "JISPH_COMPILATION_CACHE"}
+    run = lambda c, e: subprocess.run([sys.executable, "-c", c], capture_output=True, text=True, check=True, env=e).stdout.split()
+    first = run(code % str(tmp_path), env)
+    kept = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert first[0] == str(tmp_path) and kept and first[2] == "False"
+    second = run(code % str(tmp_path), env)
+    assert second[:2] == first[:2] and second[2] == "True"  # the same value, loaded from the cache
+    off = run("import jisph; print(jisph.enable_compilation_cache())", {**env, "JISPH_COMPILATION_CACHE": "off"})
+    assert off == ["None"]
