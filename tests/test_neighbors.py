@@ -1,3 +1,4 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -54,7 +55,7 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
     ref = brute_force_neighbors(pts, cutoff)[:200]
     got = _sets(nbrs.idx, len(pts))
     assert all(r <= g for r, g in zip(ref, got)) and all(len(r) for r in ref[:3])
-    again = search.rebuild(jnp.asarray(pts), nbrs)
+    again = jax.jit(search.rebuild)(jnp.asarray(pts), nbrs)  # (op by op it took seconds)
     np.testing.assert_array_equal(np.asarray(again.idx), np.asarray(nbrs.idx))
     np.testing.assert_array_equal(np.asarray(again.wall_idx), np.asarray(nbrs.wall_idx))
 
@@ -84,15 +85,17 @@ def test_the_wall_table_lists_each_rows_walls():
         np.testing.assert_array_equal(row[: n_walls[r]], idx[r][is_wall[r]])
         assert np.all(row[n_walls[r]:] == n)
     assert np.all(table[len(listed):] == n)
-    # a table one row short, or one wall too narrow, overflows; the allocated one does not
+    # the allocated table does not overflow; one row short, or one wall too narrow, does (jitted:
+    # run op by op these rebuilds took 5 s each)
+    assert not bool(nbrs.did_buffer_overflow)
     p = jnp.asarray(pts)
-    assert not bool(search.rebuild(p, nbrs).did_buffer_overflow)
-    short = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed) - 1], wall_idx=nbrs.wall_idx[: len(listed) - 1])
-    assert bool(search.rebuild(p, short).did_buffer_overflow)
-    narrow = nbrs.set(wall_idx=nbrs.wall_idx[:, : n_walls.max() - 1])
-    assert bool(search.rebuild(p, narrow).did_buffer_overflow)
+    rebuild = jax.jit(search.rebuild)
+    short = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed) - 1], wall_idx=nbrs.wall_idx[: len(listed) - 1, : n_walls.max()])
+    assert bool(rebuild(p, short).did_buffer_overflow)
+    narrow = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed)], wall_idx=nbrs.wall_idx[: len(listed), : n_walls.max() - 1])
+    assert bool(rebuild(p, narrow).did_buffer_overflow)
     exact = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed)], wall_idx=nbrs.wall_idx[: len(listed), : n_walls.max()])
-    assert not bool(search.rebuild(p, exact).did_buffer_overflow)
+    assert not bool(rebuild(p, exact).did_buffer_overflow)
 
 
 @pytest.mark.parametrize("groups, slots, capacity",
