@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -32,8 +33,6 @@ def enable_compilation_cache(path: str | None = None, min_compile_seconds: float
     off. Only programs that took at least ``min_compile_seconds`` to compile are kept. This is a
     process-wide JAX setting (the experiments' scripts and ``jisph run`` call it). Returns the
     directory, or None when left off."""
-    import os
-
     path = path or os.environ.get(COMPILATION_CACHE_ENV) or os.path.join(os.path.expanduser("~"), ".cache", "jisph", "xla")
     if path == "off":
         return None

@@ -556,7 +556,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         diag_f = ops.row_sum(a_f)
         aw_sum = to_rows(ops.row_sum(a_w))
         diag = diag_f + (aw_sum if not mvmrg else 0.0)
-        diag = diag + 1e-6 * ops.row_sum(a_all)  # a tiny shift: no row is exactly singular
+        diag = diag + 1e-6 * (diag_f + aw_sum)  # a tiny shift (1e-6 of sum_j a_ij): no row is exactly singular
         # a Dirichlet row is diag p = diag p_surf; a row without neighbours gets the scale 1/dx^2
         # (a floor of 1e-30 overflowed the adjoint solve's derivative in float32)
         diag = jnp.where(interior, diag, jnp.maximum(diag, 1.0 / dx**2))
