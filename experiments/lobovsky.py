@@ -105,7 +105,8 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
                wall_s=wall, compile_s=compile_s, run_s=wall - compile_s, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
                inside_tank=inside, deepest_in_tank_mm=1000 * deepest, over_the_walls=over, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
-               median_cg=float(np.median(hist.array("cg_iterations"))), reallocations=hist.reallocations, sensors={})
+               median_cg=float(np.median(hist.array("cg_iterations"))), reallocations=hist.reallocations,
+               multigrid_assemblies=int(np.sum(hist.array("multigrid_assembled"))), sensors={})
     return scene, solver, state, hist, t_star, p_star, res
 
 
@@ -257,8 +258,8 @@ def one_run(a, dim, H, overrides, p_over, s_over, out, seed):
     print(f"finite {res['finite']}, particles inside the tank walls {res['inside_tank']} (deepest {res['deepest_in_tank_mm']:.2f} mm), thrown over the walls' top {res['over_the_walls']}, inside the gate "
           f"{res['inside_gate']}, carried up by the gate {res['dragged_by_gate']}, count conserved "
           f"{res['count_conserved']}, wall time {res['wall_s']:.0f} s ({res['steps_per_s']:.1f} steps/s), "
-          f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step, neighbour-list re-allocations "
-          f"{res['reallocations']}")
+          f"CG {res['mean_cg']:.1f} mean / {res['median_cg']:.0f} median it/step, multigrid assemblies "
+          f"{res['multigrid_assemblies']} of {res['steps']} steps, neighbour-list re-allocations {res['reallocations']}")
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(res, f, indent=1)
     plot(out, scene, hist, t_star, p_star, names, exp, solver)

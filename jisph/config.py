@@ -27,6 +27,13 @@ class Config:
         hydrostatics) or ``"plain"`` (Shepard of p_k, then the hydrostatic offset marker -> wall).
     preconditioner: of the CG pressure solve, ``"multigrid"`` (aggregation W-cycle on background cells,
         ``jisph.multigrid``) or ``"jacobi"``.
+    multigrid_refresh: the multigrid's grid operators are assembled at most this many steps apart
+        (at steps 0, m, 2m, ..., and at the step after one whose CG iterations exceeded those of the
+        assembling step by 20 %, at least 2) and kept in ``State.multigrid`` in between
+        (``jisph.multigrid.GridOperators``); the particle level always uses the step's own matrix, so
+        the solve converges to the same tolerance either way, and only the iteration count changes
+        (1: every step). 2-D dam break at dx = 5 mm to t* 7: 10 took 191 s (12.5 CG iterations per
+        step on average) against 200-203 s (11.9) with 1; 20: 190 s (12.7) (docs/results.md).
     mvmrg_sweeps: deferred-correction sweeps per step (each one CG solve); sweep_relaxation: omega.
     mvmrg_lagged: the step's first solve already takes the deferred correction from the markers of the
         last step's pressure; with ``mvmrg_sweeps=0`` one CG solve per step (2-D Lobovsky dx 5 mm:
@@ -115,6 +122,7 @@ class Config:
     sweep_relaxation: float = 1.0
     cg_tol: float = 1e-5
     preconditioner: str = "multigrid"
+    multigrid_refresh: int = 10
     cg_maxiter: int = 500
     surface_density_ratio: float = 0.95
     surface_div_r: float | None = None
@@ -161,6 +169,8 @@ class Config:
             raise ValueError(f"Config.max_gradient_gain must be >= 1 or None, got {self.max_gradient_gain}")
         if self.mvmrg_correction_gain is not None and not self.mvmrg_correction_gain > 0:
             raise ValueError(f"Config.mvmrg_correction_gain must be > 0 or None, got {self.mvmrg_correction_gain}")
+        if not (isinstance(self.multigrid_refresh, int) and self.multigrid_refresh >= 1):
+            raise ValueError(f"Config.multigrid_refresh must be an integer >= 1, got {self.multigrid_refresh!r}")
         if self.mvmrg_sweeps < 0:
             raise ValueError(f"Config.mvmrg_sweeps must be >= 0, got {self.mvmrg_sweeps}")
         if not (0.0 < self.sweep_relaxation <= 1.0):

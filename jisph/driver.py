@@ -32,6 +32,7 @@ import os
 import sys
 from dataclasses import dataclass
 
+import jax
 import numpy as np
 
 from . import io
@@ -218,7 +219,8 @@ def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, s
 
 def save_checkpoint(path, state, hist: History, layout: dict):
     """The run so far, enough to resume it exactly: the state arrays, the neighbour list (indices,
-    reference positions, capacity), the per-step diagnostics, the snapshots and the run layout.
+    reference positions, capacity), the multigrid operators in use, the per-step diagnostics, the
+    snapshots and the run layout.
     Written to a temporary file and renamed, so a kill while writing leaves the previous one."""
     import json
 
@@ -229,6 +231,9 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         nbrs_overflow=np.asarray(state.nbrs.overflow), nbrs_wall_rows=np.asarray(state.nbrs.wall_rows),
         nbrs_wall_idx=np.asarray(state.nbrs.wall_idx),
     )
+    if state.multigrid is not None:  # the multigrid operators kept between assemblies (Config.multigrid_refresh)
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(state.multigrid)):
+            arrays[f"multigrid_{i}"] = np.asarray(leaf)
     for k in hist.diagnostics:
         arrays[f"diag_{k}"] = hist.array(k)
     for i, sn in enumerate(hist.snapshots):
@@ -243,7 +248,8 @@ def save_checkpoint(path, state, hist: History, layout: dict):
 
 
 def load_checkpoint(path, solver, params):
-    """(state, history, layout) from ``save_checkpoint``'s file, the state rebuilt on ``solver``."""
+    """(state, history, layout) from ``save_checkpoint``'s file, the state rebuilt on ``solver`` (a
+    file without the multigrid operators: the next step assembles them)."""
     import json
 
     import jax.numpy as jnp
@@ -260,7 +266,12 @@ def load_checkpoint(path, solver, params):
                           wall_rows=jnp.asarray(d["nbrs_wall_rows"]), wall_idx=jnp.asarray(d["nbrs_wall_idx"]))
     state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
                             p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
-                            nbrs=nbrs, surface=jnp.asarray(d["surface"]))
+                            nbrs=nbrs, surface=jnp.asarray(d["surface"]), multigrid=state.multigrid)
+    if state.multigrid is not None:
+        leaves, tree = jax.tree_util.tree_flatten(state.multigrid)
+        if all(f"multigrid_{i}" in d for i in range(len(leaves))):
+            state = state.replace(multigrid=jax.tree_util.tree_unflatten(
+                tree, [jnp.asarray(d[f"multigrid_{i}"]) for i in range(len(leaves))]))
     hist = History()
     for k in [k[5:] for k in d if k.startswith("diag_")]:
         hist.diagnostics[k] = [d[f"diag_{k}"]]

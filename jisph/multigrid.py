@@ -160,6 +160,15 @@ def _bits(dim: int) -> int:
     return 30 // dim
 
 
+def _particle_cells(hierarchy: GridHierarchy, x):
+    """The finest grid's cell of each particle: coordinates (n, dim) and flat index (n,)."""
+    shape = hierarchy.levels[0].shape
+    coords = jnp.floor((x - jnp.asarray(hierarchy.lo, x.dtype)) / hierarchy.cell).astype(jnp.int32)
+    coords = jnp.clip(coords, 0, jnp.asarray(shape, jnp.int32) - 1)  # (a particle outside the box: nearest cell)
+    strides = np.cumprod((1,) + shape[:0:-1])[::-1]  # row-major strides of the grid
+    return coords, jnp.sum(coords * jnp.asarray(strides, jnp.int32), axis=1, dtype=jnp.int32)
+
+
 def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     """The level-1 operator P^T A P from the particle pairs.
 
@@ -170,10 +179,7 @@ def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     dim = x.shape[1]
     shape = hierarchy.levels[0].shape
     n1, S, bits = int(np.prod(shape)), len(hierarchy.offsets), _bits(dim)
-    coords = jnp.floor((x - jnp.asarray(hierarchy.lo, x.dtype)) / hierarchy.cell).astype(jnp.int32)
-    coords = jnp.clip(coords, 0, jnp.asarray(shape, jnp.int32) - 1)  # (a particle outside the box: nearest cell)
-    strides = np.cumprod((1,) + shape[:0:-1])[::-1]  # row-major strides of the grid
-    cid = jnp.sum(coords * jnp.asarray(strides, jnp.int32), axis=1)
+    coords, cid = _particle_cells(hierarchy, x)
     # one gather per pair: the neighbour's packed cell coordinates, -1 for a Dirichlet neighbour or an empty slot
     packed = jnp.sum(coords << jnp.asarray(bits * np.arange(dim - 1, -1, -1), jnp.int32), axis=1)
     code_j = jnp.concatenate([jnp.where(interior, packed, -1), jnp.full((1,), -1, jnp.int32)])[idx]
@@ -192,10 +198,12 @@ def assemble_cells(hierarchy: GridHierarchy, x, idx, a, diag, interior):
     return cid, w, off, excess1
 
 
-def _coarse_solver(hierarchy: GridHierarchy, off, diag, reg=1e-5):
-    """r -> A^-1 r on the coarsest grid (small): Cholesky of the unit-diagonal scaling of A, shifted by
-    ``reg`` (a row without excess, e.g. a region without Dirichlet rows, stays solvable); Jacobi if
-    the factorisation is not finite."""
+def _coarse_factor(hierarchy: GridHierarchy, off, excess, reg=1e-5):
+    """The coarsest grid's Cholesky factor of the unit-diagonal scaling of A, shifted by ``reg`` (a row
+    without excess, e.g. a region without Dirichlet rows, stays solvable), and the scaling; the
+    identity if the factorisation is not finite (then the coarse solve is a Jacobi step)."""
+    diag = excess + jnp.sum(off, axis=1)
+    diag = jnp.where(diag <= 0, 1.0, diag)
     n = diag.shape[0]
     dense = jnp.zeros((n, n), diag.dtype).at[hierarchy.dense_rows, hierarchy.dense_cols].add(
         -off.reshape(-1)[hierarchy.dense_slots])
@@ -203,12 +211,75 @@ def _coarse_solver(hierarchy: GridHierarchy, off, diag, reg=1e-5):
     scaled = s[:, None] * dense * s[None, :] + (1.0 + reg) * jnp.eye(n, dtype=diag.dtype)
     chol = jnp.linalg.cholesky(scaled)
     ok = jnp.all(jnp.isfinite(chol))
-    chol = jnp.where(ok, chol, jnp.eye(n, dtype=diag.dtype))
+    return jnp.where(ok, chol, jnp.eye(n, dtype=diag.dtype)), s
 
-    def solve(r):  # (explicit inverses via cho_solve(I) are slow on CPU: 16 ms at n = 144)
+
+def _coarse_solver(chol, s):
+    """r -> A^-1 r on the coarsest grid (small) from its factor."""
+    def solve(r):  # (explicit inverses were no faster: docs/results.md, throughput)
         return s * jax.scipy.linalg.cho_solve((chol, True), s * r)
 
     return solve
+
+
+class GridOperators(NamedTuple):
+    """The grids' Galerkin operators of one pressure matrix (a pytree: it can be kept in the state and
+    reused over the next steps, see ``grid_operators``): each particle's cell at assembly, the
+    couplings (n_k, S) and excess (n_k,) of every grid level, finest first, and the coarsest grid's
+    factor. Reused, they restrict by the cells they were assembled with, not by the particles' cells
+    now: a particle that has since moved into the next cell stays in its old aggregate, so the coarse
+    operator is still P^T A P for the current P and a matrix A only a few steps old (2-D dam break at
+    dx = 5 mm, operators kept for 10 steps: 10.0 CG iterations per step, as when assembled every step;
+    with the particles' current cells 19-21)."""
+
+    cell: jnp.ndarray  # (n_f,) the finest grid's cell of each particle when they were assembled
+    off: tuple
+    excess: tuple
+    chol: jnp.ndarray
+    scale: jnp.ndarray
+    iterations: jnp.ndarray = None  # () int32: CG iterations of the step that assembled them (-1: not known)
+    worn: jnp.ndarray = None  # () bool: a later step needed clearly more iterations (see ``worn_out``)
+
+    def is_empty(self):
+        """True (traced) for ``empty_grid_operators``' placeholder."""
+        return self.cell[0] < 0
+
+    def after_solve(self, iterations, assembled):
+        """These operators after a step that used them and took ``iterations`` CG iterations
+        (``assembled``: they were assembled in that step): worn once a step takes more than 20 % (at
+        least 2) more iterations than the one that assembled them."""
+        base = jnp.where(assembled, iterations, self.iterations).astype(jnp.int32)
+        worn = iterations > base + jnp.maximum(2, base // 5)
+        return self._replace(iterations=base, worn=worn)
+
+
+def grid_operators(hierarchy: GridHierarchy, x, idx, a, diag, interior) -> GridOperators:
+    """Assemble every grid level's operator from the particle matrix (arguments as for
+    ``multigrid_preconditioner``; not differentiated)."""
+    x, a, diag, interior = (lax.stop_gradient(v) for v in (x, a, diag, interior))
+    cid, _, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
+    return _operators_below(hierarchy, cid, off, excess)
+
+
+def _operators_below(hierarchy: GridHierarchy, cid, off, excess) -> GridOperators:
+    """The operators of every grid level from the finest grid's (Galerkin, then the coarse factor)."""
+    offs, excesses = [off], [excess]
+    grids = hierarchy.levels
+    for k, g in enumerate(grids[:-1]):
+        off, excess = _galerkin(g, int(np.prod(grids[k + 1].shape)), off, excess)
+        offs.append(off), excesses.append(excess)
+    chol, scale = _coarse_factor(hierarchy, off, excess)
+    return GridOperators(cid, tuple(offs), tuple(excesses), chol, scale, jnp.asarray(-1, jnp.int32), jnp.asarray(False))
+
+
+def empty_grid_operators(hierarchy: GridHierarchy, n_particles: int, dtype=jnp.float32) -> GridOperators:
+    """Placeholder operators of the right shapes for a state whose first step assembles its own: no
+    couplings, a coarse solve that is the identity, and every cell -1 (``is_empty`` says so)."""
+    S = len(hierarchy.offsets)
+    sizes = [int(np.prod(g.shape)) for g in hierarchy.levels]
+    return GridOperators(jnp.full((n_particles,), -1, jnp.int32), tuple(jnp.zeros((n, S), dtype) for n in sizes), tuple(jnp.zeros((n,), dtype) for n in sizes),
+                         jnp.eye(sizes[-1], dtype=dtype), jnp.ones((sizes[-1],), dtype), jnp.asarray(-1, jnp.int32),
+                         jnp.asarray(True))
 
 
 # ---- the cycle -----------------------------------------------------------------------------------
@@ -255,7 +326,7 @@ def _cycle(levels, coarse_solve, k, r, sweeps, theta, gamma):
 
 def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior, sweeps: int = 1,
                              omega: float = 1.0, theta: float = 1.8, cycle: str = "W", coarse_sweeps=None,
-                             coarse_omega: float = 0.8):
+                             coarse_omega: float = 0.8, operators: GridOperators | None = None):
     """The preconditioner r -> z ~ A^-1 r for the pressure matrix of this step (see the module docstring).
 
     ``x`` (n_f, dim) positions, ``idx`` (n_f, K) neighbours (n_f = empty slot), ``a`` (n_f, K) >= 0
@@ -266,7 +337,11 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     positive definite when the Jacobi sweeps contract (omega < 2 / lambda_max(D^-1 A): about 1.3 for
     the SPH matrix, 1 for the grids, where lambda_max < 2) and theta < 2 (the W-cycle needs it).
     The defaults are the measured best (experiments/multigrid_check.py). The inputs are not
-    differentiated (``stop_gradient``).
+    differentiated (``stop_gradient``). ``operators``: the grids' operators (``grid_operators``) to
+    use instead of assembling them from this matrix, e.g. those of an earlier step; the particle
+    level always uses this matrix, so any operators (SPD) give a symmetric positive definite
+    preconditioner, only a weaker one the more the matrix has changed. With ``operators`` given,
+    ``a`` must already be zero for pairs with a Dirichlet neighbour.
     """
     if cycle not in ("V", "W"):
         raise ValueError(f"cycle must be 'V' or 'W', got {cycle!r}")
@@ -278,14 +353,20 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     x, a, diag, interior = (lax.stop_gradient(v) for v in (x, a, diag, interior))
     gamma = 2 if cycle == "W" else 1
     offsets = hierarchy.offsets
-    cid, w, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
+    n1 = int(np.prod(hierarchy.levels[0].shape))
+    if operators is None:
+        cid, w, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
+        operators = _operators_below(hierarchy, cid, off, excess)
+    else:  # the grids' operators given (e.g. kept from an earlier step), with the cells they were made for
+        cid = operators.cell
+        w = jnp.where(interior[:, None], a, 0.0)  # (a pair with a Dirichlet neighbour must be 0 in ``a``)
+        operators = jax.tree_util.tree_map(lax.stop_gradient, operators)
 
     # level 0: the particles (the matrix exactly as the solve sees it; a Dirichlet row has no weights)
     def matvec0(p):
         pj = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])[idx]
         return diag * p - ops.row_sum(w * pj)
 
-    n1 = int(np.prod(hierarchy.levels[0].shape))
     levels = [_Level(
         matvec0,
         jnp.where(interior, omega, 1.0) / diag,  # a Dirichlet row is decoupled: solved exactly
@@ -300,12 +381,8 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
         parent = jnp.asarray(g.parent)
         restrict = (lambda par, n: lambda r: jax.ops.segment_sum(r, par, num_segments=n))(parent, n_c)
         prolong = (lambda par: lambda zc: zc[par])(parent)
-        lv = _grid_level(off, excess, g.shape, offsets, coarse_omega, restrict, prolong)
-        levels.append(lv)
-        off, excess = _galerkin(g, n_c, off, excess)
-    diag_c = excess + jnp.sum(off, axis=1)
-    diag_c = jnp.where(diag_c <= 0, 1.0, diag_c)
-    coarse_solve = _coarse_solver(hierarchy, off, diag_c)
+        levels.append(_grid_level(operators.off[k], operators.excess[k], g.shape, offsets, coarse_omega, restrict, prolong))
+    coarse_solve = _coarse_solver(operators.chol, operators.scale)
     per_level = (sweeps,) + (coarse_sweeps,) * (len(levels) - 1)
 
     def precond(r):
@@ -314,5 +391,5 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     return precond
 
 
-__all__ = ["GridHierarchy", "GridLevel", "make_grid_hierarchy", "multigrid_preconditioner", "assemble_cells",
-           "stencil_offsets"]
+__all__ = ["GridHierarchy", "GridLevel", "GridOperators", "make_grid_hierarchy", "multigrid_preconditioner", "grid_operators",
+           "empty_grid_operators", "assemble_cells", "stencil_offsets"]

@@ -68,6 +68,7 @@ class Solver(NamedTuple):
     neighbor_search: object
     reallocate: Callable  # reallocate(state, params) -> State with a fresh, larger neighbour list
     wall_state: Callable  # wall_state(t) -> (x_wall, U_wall, a_wall) (JAX arrays)
+    grids: object = None  # the multigrid preconditioner's grids (jisph.multigrid.GridHierarchy; None: Jacobi)
 
 
 def default_params(scene: Scene, h_over_dx=1.3, marker_scale=None, relaxation_time=0.01, boundary="mvmrg",
@@ -596,10 +597,20 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
             return jnp.where(dry_m, 0.0, pw), dry_m
 
-        if grids is not None:  # rebuilt from this step's matrix (not differentiated)
-            precond = multigrid.multigrid_preconditioner(grids, x, idx_fluid_only, a_f, diag, interior)
+        if grids is not None:  # from this step's matrix (not differentiated); the grids' part every
+            # Config.multigrid_refresh steps, kept in the state in between
+            def assemble():
+                return multigrid.grid_operators(grids, x, idx_fluid_only, a_int, diag, interior)
+
+            refresh = config.multigrid_refresh > 1 and state.multigrid is not None  # (a state built without them: every step)
+            if refresh:
+                due = (state.step % config.multigrid_refresh == 0) | state.multigrid.is_empty() | state.multigrid.worn
+                grid_ops = jax.lax.cond(due, assemble, lambda: state.multigrid)
+            else:
+                grid_ops = assemble()
+            precond = multigrid.multigrid_preconditioner(grids, x, idx_fluid_only, a_int, diag, interior, operators=grid_ops)
         else:
-            precond = None
+            refresh, precond = False, None
 
         def solve(rhs, p0):
             b = jnp.where(interior, rhs, diag * p_surf)
@@ -773,8 +784,11 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             overflow=nbrs.did_buffer_overflow,
             finite=finite,
             sensors=sens,
+            multigrid_assembled=jnp.asarray(grids is not None) if not refresh else due,
         )
-        new = State(x=x_new, u=u_new, p=p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs, surface=surface)
+        kept_ops = grid_ops.after_solve(iters, due) if refresh else state.multigrid
+        new = State(x=x_new, u=u_new, p=p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs, surface=surface,
+                    multigrid=kept_ops)
         return new, diag_out
 
     def init(prm: Params | None = None, extra_capacity: int = 0) -> State:
@@ -792,6 +806,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             step=jnp.zeros((), jnp.int32),
             nbrs=nbrs,
             surface=jnp.zeros((scene.n_fluid,), bool),
+            multigrid=None if grids is None else multigrid.empty_grid_operators(grids, scene.n_fluid, dtype),
         )
 
     def reallocate(state: State, prm: Params, extra_capacity: int = 8) -> State:
@@ -799,4 +814,4 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         nbrs = search.allocate(pts, extra_capacity=extra_capacity)
         return state.replace(nbrs=nbrs)
 
-    return Solver(scene, config, dt, walls, init, step, params, search, reallocate, wall_state)
+    return Solver(scene, config, dt, walls, init, step, params, search, reallocate, wall_state, grids)

@@ -222,3 +222,97 @@ def test_gradient_through_multigrid_solve_matches_finite_difference(x64):
     f = jax.jit(loss)
     fd = (float(f(s0 + eps)) - float(f(s0 - eps))) / (2 * eps)
     assert abs(g - fd) <= 1e-6 * abs(fd)
+
+
+def _masked(p):
+    """``p`` with the pair weights of Dirichlet rows and neighbours zeroed (as the step passes them)."""
+    interior_j = ops.gather(p["interior"], p["idx"]) & (p["idx"] < p["x"].shape[0])
+    return dict(p, a=jnp.where(p["interior"][:, None] & interior_j, p["a"], 0.0))
+
+
+def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
+    """Config.multigrid_refresh: the grids' operators of one matrix reused for another (the particles
+    moved: every lattice particle jittered anew, and all of them 0.6 dx along x) give a symmetric
+    positive definite preconditioner that still solves in about the iterations of a fresh one. They
+    restrict by the cells they were assembled with (in the dam break, restricting by the particles'
+    new cells doubled the iterations: particles that had moved into cells empty at assembly)."""
+    counts = (96, 48)
+    before, after = _masked(_problem(counts, seed=0)), _masked(_problem(counts, seed=11))
+    after["x"] = after["x"] + jnp.asarray([0.6 * DX, 0.0], jnp.float32)  # (a shift leaves the matrix alone)
+    kept = multigrid.grid_operators(before["hier"], *(before[k] for k in ("x", "idx", "a", "diag", "interior")))
+    _, now = multigrid._particle_cells(after["hier"], after["x"])
+    assert np.mean(np.asarray(now) != np.asarray(kept.cell)) > 0.2  # a good share changed cells
+    b, arrays = _rhs(after), _arrays(after)
+
+    def pcg(operators):
+        @jax.jit
+        def solve(b, arrays, operators):
+            q = dict(arrays, hier=after["hier"])
+            pc = None if operators is None else _precond(q, operators=operators)
+            return pressure.solve(_matvec(q), b, jnp.zeros_like(b), q["diag"], tol=1e-5, maxiter=2000, precond=pc)
+
+        return solve(b, arrays, operators)
+
+    x_fresh, fresh = pcg(multigrid.grid_operators(after["hier"], *(after[k] for k in ("x", "idx", "a", "diag", "interior"))))
+    x_kept, with_kept = pcg(kept)
+    _, jacobi = _jit_solve(after, jacobi=True)(b, jnp.zeros_like(b), arrays)
+    assert float(with_kept.residual) < 3e-4
+    assert float(jnp.linalg.norm(x_kept - x_fresh) / jnp.linalg.norm(x_fresh)) < 1e-4
+    assert int(with_kept.iterations) <= 1.25 * int(fresh.iterations)
+    assert int(with_kept.iterations) <= int(jacobi.iterations) / 5
+    # symmetric positive definite
+    M = jax.jit(lambda r: _precond(dict(after), operators=kept)(r))
+    rng = np.random.default_rng(3)
+    u, v = (jnp.asarray(rng.normal(size=b.shape), jnp.float32) for _ in range(2))
+    uMv, vMu, uMu = float(jnp.vdot(u, M(v))), float(jnp.vdot(v, M(u))), float(jnp.vdot(u, M(u)))
+    assert uMu > 0 and abs(uMv - vMu) <= 1e-5 * math.sqrt(uMu * float(jnp.vdot(v, M(v))))
+    # the placeholder a state starts with says it is one, and still preconditions (weakly)
+    empty = multigrid.empty_grid_operators(after["hier"], b.shape[0])
+    assert bool(empty.is_empty()) and not bool(kept.is_empty())
+    _, with_empty = pcg(empty)
+    assert float(with_empty.residual) < 3e-4
+
+
+def test_the_step_assembles_the_grid_operators_every_refresh_steps_and_keeps_them_between():
+    """Config.multigrid_refresh = 4 on a small dam break (the gate lifting): the state starts with the
+    placeholder; the operators are assembled at steps 0, 4 and 8, and at the step after one that
+    wore them (more CG iterations than at assembly), from that step's particles (their cells); kept
+    unchanged in between. The flow is that of assembling every step to within the solve's tolerance."""
+    import jisph
+
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.04, water_height=0.3, gate_speed=4.53)
+    params = jisph.default_params(scene)
+
+    def run(refresh, n=9):
+        solver = jisph.make_solver(scene, jisph.Config(multigrid_refresh=refresh), params)
+        state = solver.init(params)
+        assert bool(state.multigrid.is_empty())
+        step = jax.jit(solver.step)
+        steps = []
+        for _ in range(n):
+            new, diag = step(state, params)
+            steps.append((state, new, diag))
+            state = new
+        return solver, steps
+
+    def arrays(ops):
+        return jax.tree_util.tree_leaves((ops.cell, ops.off, ops.excess, ops.chol, ops.scale))
+
+    solver, steps = run(4)
+    assembled = [bool(d.multigrid_assembled) for _, _, d in steps]
+    assert assembled[0] and assembled[4] and assembled[8] and not all(assembled)
+    for k, (before, after, _) in enumerate(steps):
+        assert assembled[k] == (k % 4 == 0 or bool(before.multigrid.worn))
+        if assembled[k]:  # from the particles at the start of the step
+            _, cells = multigrid._particle_cells(solver.grids, before.x)
+            np.testing.assert_array_equal(after.multigrid.cell, cells)
+            assert int(after.multigrid.iterations) == int(steps[k][2].cg_iterations)
+        else:
+            assert all(np.array_equal(u, v) for u, v in zip(arrays(before.multigrid), arrays(after.multigrid)))
+    _, every = run(1)
+    assert all(bool(d.multigrid_assembled) for _, _, d in every)
+    x4, x1 = steps[-1][1].x, every[-1][1].x
+    p4, p1 = steps[-1][1].p, every[-1][1].p
+    rho_g_h = 1000.0 * 9.81 * 0.3
+    assert float(jnp.max(jnp.abs(x4 - x1))) < 1e-6
+    assert float(jnp.max(jnp.abs(p4 - p1))) < 1e-3 * rho_g_h
