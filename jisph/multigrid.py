@@ -10,7 +10,7 @@ couplings and L(w) the graph Laplacian of the pair weights w_ij = a_ij. The Gale
 again of that form: the excesses add up per cell, a pair joining two cells adds its weight to their
 coupling, a pair inside one cell drops out. So every level is a 3^dim stencil of couplings per cell
 plus an excess (a diagonally dominant M-matrix, no cancellation in its diagonal), and all index maps
-are static numpy arrays built once; only the values are assembled (``segment_sum``) each step.
+are static numpy arrays built once; only the values are assembled (``segment_sum``).
 
 The cycle: ``sweeps`` weighted-Jacobi sweeps before and after the coarse correction, which is scaled by
 ``theta`` (piecewise-constant aggregation undercorrects); ``cycle="W"`` visits each coarse level twice.
@@ -20,6 +20,10 @@ a CG preconditioner.
     hierarchy = make_grid_hierarchy(lo, hi, cell, dim)               # build time (numpy)
     precond = multigrid_preconditioner(hierarchy, x, idx, a, diag, interior)   # inside jit, each step
     z = precond(r)
+
+The grids' part can be assembled once and reused over the next steps (the step does this,
+``Config.multigrid_refresh``): ``kept = grid_operators(hierarchy, x, idx, a, diag, interior)``, then
+``multigrid_preconditioner(..., operators=kept)`` with a later step's particle matrix.
 """
 from __future__ import annotations
 
@@ -203,11 +207,12 @@ def _coarse_factor(hierarchy: GridHierarchy, off, excess, reg=1e-5):
     without excess, e.g. a region without Dirichlet rows, stays solvable), and the scaling; the
     identity if the factorisation is not finite (then the coarse solve is a Jacobi step)."""
     diag = excess + jnp.sum(off, axis=1)
-    diag = jnp.where(diag <= 0, 1.0, diag)
+    empty = diag <= 0  # (as on the other grids: decoupled, no correction; the scaling 0 does both)
+    diag = jnp.where(empty, 1.0, diag)
     n = diag.shape[0]
     dense = jnp.zeros((n, n), diag.dtype).at[hierarchy.dense_rows, hierarchy.dense_cols].add(
         -off.reshape(-1)[hierarchy.dense_slots])
-    s = 1.0 / jnp.sqrt(diag)
+    s = jnp.where(empty, 0.0, 1.0 / jnp.sqrt(diag))
     scaled = s[:, None] * dense * s[None, :] + (1.0 + reg) * jnp.eye(n, dtype=diag.dtype)
     chol = jnp.linalg.cholesky(scaled)
     ok = jnp.all(jnp.isfinite(chol))
@@ -238,7 +243,7 @@ class GridOperators(NamedTuple):
     chol: jnp.ndarray
     scale: jnp.ndarray
     iterations: jnp.ndarray = None  # () int32: CG iterations of the step that assembled them (-1: not known)
-    worn: jnp.ndarray = None  # () bool: a later step needed clearly more iterations (see ``worn_out``)
+    worn: jnp.ndarray = None  # () bool: a later step needed clearly more iterations (``after_solve``)
 
     def is_empty(self):
         """True (traced) for ``empty_grid_operators``' placeholder."""
@@ -274,12 +279,13 @@ def _operators_below(hierarchy: GridHierarchy, cid, off, excess) -> GridOperator
 
 def empty_grid_operators(hierarchy: GridHierarchy, n_particles: int, dtype=jnp.float32) -> GridOperators:
     """Placeholder operators of the right shapes for a state whose first step assembles its own: no
-    couplings, a coarse solve that is the identity, and every cell -1 (``is_empty`` says so)."""
+    couplings (no coarse correction: the particles' smoothing alone), and every cell -1 (``is_empty``
+    says so)."""
     S = len(hierarchy.offsets)
     sizes = [int(np.prod(g.shape)) for g in hierarchy.levels]
-    return GridOperators(jnp.full((n_particles,), -1, jnp.int32), tuple(jnp.zeros((n, S), dtype) for n in sizes), tuple(jnp.zeros((n,), dtype) for n in sizes),
-                         jnp.eye(sizes[-1], dtype=dtype), jnp.ones((sizes[-1],), dtype), jnp.asarray(-1, jnp.int32),
-                         jnp.asarray(True))
+    return GridOperators(jnp.full((n_particles,), -1, jnp.int32), tuple(jnp.zeros((n, S), dtype) for n in sizes),
+                         tuple(jnp.zeros((n,), dtype) for n in sizes), jnp.eye(sizes[-1], dtype=dtype),
+                         jnp.zeros((sizes[-1],), dtype), jnp.asarray(-1, jnp.int32), jnp.asarray(True))
 
 
 # ---- the cycle -----------------------------------------------------------------------------------
@@ -295,13 +301,17 @@ class _Level(NamedTuple):
 
 def _grid_level(off, excess, shape, offsets, omega, restrict, prolong):
     diag = excess + jnp.sum(off, axis=1)
-    empty = diag <= 0  # cells without interior particles: identity rows, decoupled
+    # cells without interior particles: identity rows, decoupled, and no correction from them (with
+    # operators kept from an earlier step, a particle that has since become interior may restrict
+    # into such a cell: a correction of r_c there, unscaled, took the first steps of the 3.5 mm dam
+    # break from 12 to 84 CG iterations)
+    empty = diag <= 0
     diag = jnp.where(empty, 1.0, diag)
 
     def matvec(u):
         return diag * u - _couple(off, u, shape, offsets)
 
-    return _Level(matvec, jnp.where(empty, 1.0, omega) / diag, restrict, prolong)
+    return _Level(matvec, jnp.where(empty, 0.0, omega) / diag, restrict, prolong)
 
 
 def _cycle(levels, coarse_solve, k, r, sweeps, theta, gamma):
