@@ -260,6 +260,16 @@ def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
     assert float(jnp.linalg.norm(x_kept - x_fresh) / jnp.linalg.norm(x_fresh)) < 1e-4
     assert int(with_kept.iterations) <= 1.25 * int(fresh.iterations)
     assert int(with_kept.iterations) <= int(jacobi.iterations) / 5
+    # the free surface moved down since the assembly: the top 4 rows were Dirichlet then, so the cells
+    # up there had no interior particle; they now receive interior ones and must not correct them
+    # (14 iterations against the fresh 10; when those cells passed on the restricted residual
+    # unscaled, 89)
+    y_row = np.floor(np.asarray(before["x"][:, 1]) / DX)
+    lower = _masked(dict(_problem(counts, seed=0), interior=jnp.asarray(y_row < counts[1] - 4)))
+    kept_lower = multigrid.grid_operators(lower["hier"], *(lower[k] for k in ("x", "idx", "a", "diag", "interior")))
+    _, with_lower = pcg(kept_lower)
+    assert float(with_lower.residual) < 3e-4
+    assert int(with_lower.iterations) <= 2 * int(fresh.iterations)
     # symmetric positive definite
     M = jax.jit(lambda r: _precond(dict(after), operators=kept)(r))
     rng = np.random.default_rng(3)
