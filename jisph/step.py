@@ -597,8 +597,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
             return jnp.where(dry_m, 0.0, pw), dry_m
 
-        if grids is not None:  # from this step's matrix (not differentiated); the grids' part every
-            # Config.multigrid_refresh steps, kept in the state in between
+        if grids is not None:  # from this step's matrix (not differentiated); the grids' part at most
+            # Config.multigrid_refresh steps apart and after a step that wore it, kept in the state between
             def assemble():
                 return multigrid.grid_operators(grids, x, idx_fluid_only, a_int, diag, interior)
 

@@ -234,8 +234,8 @@ def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
     """Config.multigrid_refresh: the grids' operators of one matrix reused for another (the particles
     moved: every lattice particle jittered anew, and all of them 0.6 dx along x) give a symmetric
     positive definite preconditioner that still solves in about the iterations of a fresh one. They
-    restrict by the cells they were assembled with (in the dam break, restricting by the particles'
-    new cells doubled the iterations: particles that had moved into cells empty at assembly)."""
+    restrict by the cells they were assembled with (in the 5 mm dam break, restricting by the
+    particles' new cells took 19-21 CG iterations per step against 10)."""
     counts = (96, 48)
     before, after = _masked(_problem(counts, seed=0)), _masked(_problem(counts, seed=11))
     after["x"] = after["x"] + jnp.asarray([0.6 * DX, 0.0], jnp.float32)  # (a shift leaves the matrix alone)
@@ -248,7 +248,7 @@ def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
         @jax.jit
         def solve(b, arrays, operators):
             q = dict(arrays, hier=after["hier"])
-            pc = None if operators is None else _precond(q, operators=operators)
+            pc = _precond(q, operators=operators)
             return pressure.solve(_matvec(q), b, jnp.zeros_like(b), q["diag"], tol=1e-5, maxiter=2000, precond=pc)
 
         return solve(b, arrays, operators)
