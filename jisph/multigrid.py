@@ -351,7 +351,8 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
     use instead of assembling them from this matrix, e.g. those of an earlier step; the particle
     level always uses this matrix, so any operators (SPD) give a symmetric positive definite
     preconditioner, only a weaker one the more the matrix has changed. With ``operators`` given,
-    ``a`` must already be zero for pairs with a Dirichlet neighbour.
+    ``a`` must already be zero for every pair of a Dirichlet row or with a Dirichlet neighbour (the
+    step passes it so masked).
     """
     if cycle not in ("V", "W"):
         raise ValueError(f"cycle must be 'V' or 'W', got {cycle!r}")
@@ -368,8 +369,7 @@ def multigrid_preconditioner(hierarchy: GridHierarchy, x, idx, a, diag, interior
         cid, w, off, excess = assemble_cells(hierarchy, x, idx, a, diag, interior)
         operators = _operators_below(hierarchy, cid, off, excess)
     else:  # the grids' operators given (e.g. kept from an earlier step), with the cells they were made for
-        cid = operators.cell
-        w = jnp.where(interior[:, None], a, 0.0)  # (a pair with a Dirichlet neighbour must be 0 in ``a``)
+        cid, w = operators.cell, a  # (already masked: see above)
         operators = jax.tree_util.tree_map(lax.stop_gradient, operators)
 
     # level 0: the particles (the matrix exactly as the solve sees it; a Dirichlet row has no weights)
