@@ -2,6 +2,7 @@
 
     python experiments/benchmark.py            # quick: 2-D dam break 3k-18k particles, 3-D tank 2 sizes
     python experiments/benchmark.py --full     # 2-D up to 192k particles, 3-D up to 57k (about 22 min on 2 cores)
+    python experiments/benchmark.py --dx2 0.0035 --dx3 --jacobi   # one size, with the Jacobi solve beside it
 
 For each case (the 2-D Lobovsky H = 300 mm dam break with its gate, and the 3-D still tank) and each
 dx it builds the solver, runs a warm-up chunk (compilation plus ``--warm`` steps), then times one
@@ -13,9 +14,13 @@ skin) plus k sparse mat-vecs of the pressure operator's shape (the fluid rows' n
 gather-multiply-sum), k = the mean CG iterations of the timed chunk. The ratio step / floor says
 how much the step does beyond the unavoidable sweep-and-solve. The breakdown columns time the same
 chunk again with the solve cut to one CG iteration (``step_1cg``: everything but the solve's
-iterations) and, with ``--jacobi``, with the Jacobi preconditioner instead of multigrid
-(``step_jacobi``; its CG iterations are given too). For the dam break the simulated seconds per wall second and the projected
-wall time to t* = 7 follow from the time per step.
+iterations; ``step_1cg / floor`` says what the step's other work alone costs against the floor) and,
+with ``--jacobi``, with the Jacobi preconditioner instead of multigrid (``step_jacobi``; its CG
+iterations, and its own floor: the same rebuild plus as many mat-vecs as the Jacobi solve's
+iterations, timed on the same state). The two ratios say what the floor measures: one mat-vec per CG
+iteration is the whole of a Jacobi iteration's cost, not of a multigrid-preconditioned one's, which
+costs several mat-vecs and takes many fewer iterations. For the dam break the simulated seconds per
+wall second and the projected wall time to t* = 7 follow from the time per step.
 
 Writes results/benchmark/{benchmark.csv, benchmark.md, benchmark.png}. Timings depend on the
 machine and on what else runs; the ratios in one run are the comparable numbers.
@@ -79,7 +84,8 @@ def _time_chunk(solver, params, state, n_steps):
 
 
 def floor_of_step(solver, params, state, k_iterations):
-    """(neighbour rebuild s, one mat-vec s, pairs in the kernel support) on this state."""
+    """(neighbour rebuild s, k mat-vecs s, pairs in the kernel support, timer) on this state; ``timer(k)``
+    times k mat-vecs of the same operator (for another solve's iteration count)."""
     x_w, _, _ = solver.wall_state(state.t)
     pts = jnp.concatenate([state.x, x_w.astype(state.x.dtype)])
     nbrs = state.nbrs
@@ -95,16 +101,18 @@ def floor_of_step(solver, params, state, k_iterations):
     in_support = (idx < pts.shape[0]) & (r < 2.0 * h)
     a = jnp.where(in_support & (idx < n_f), 1.0 / (1.0 + r), 0.0).astype(state.x.dtype)
     diag = jnp.sum(a, axis=1) + 1.0
-    k = max(1, int(round(k_iterations)))
 
-    def k_matvecs(v):
+    @jax.jit
+    def k_matvecs(v, k):
         def body(_, v):
             w = diag * v - ops.row_sum(a * ops.gather(v, idx_f))  # as the step's mat-vec sums
             return w / jnp.max(jnp.abs(w))
         return jax.lax.fori_loop(0, k, body, v)
 
-    t_k = _timed(jax.jit(k_matvecs), jnp.ones(n_f, state.x.dtype))
-    return t_nb, t_k, int(jnp.sum(in_support))
+    def timer(k_iter):
+        return _timed(k_matvecs, jnp.ones(n_f, state.x.dtype), max(1, int(round(k_iter))))
+
+    return t_nb, timer(k_iterations), int(jnp.sum(in_support)), timer
 
 
 def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
@@ -114,7 +122,7 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
     state = _warm_state(solver, params, n_warm)
     t_build = time.perf_counter() - t_build
     t_step, cg = _time_chunk(solver, params, state, n_steps)
-    t_nb, t_k, pairs = floor_of_step(solver, params, state, cg)
+    t_nb, t_k, pairs, matvecs = floor_of_step(solver, params, state, cg)
     n_total = scene.n_fluid + len(solver.walls.x)
     row = dict(case=scene.name, dim=scene.dim, dx=scene.dx, n_fluid=scene.n_fluid, n_total=n_total,
                dt=solver.dt, warmup_s=t_build, step_ms=1e3 * t_step, cg_per_step=cg,
@@ -124,11 +132,13 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
                listed_per_row=float(jnp.mean(jnp.sum(state.nbrs.idx[:scene.n_fluid] < n_total, axis=1))))
     if breakdown:
         one, _ = _time_chunk(jisph.make_solver(scene, config.replace(cg_maxiter=1), params), params, state, n_steps)
-        row.update(step_1cg_ms=1e3 * one)
+        row.update(step_1cg_ms=1e3 * one, step_1cg_over_floor=one / (t_nb + t_k))
     if jacobi:
         jac, cg_j = _time_chunk(jisph.make_solver(scene, config.replace(preconditioner="jacobi"), params), params,
                                 state, n_steps)
-        row.update(step_jacobi_ms=1e3 * jac, cg_per_step_jacobi=cg_j)
+        floor_j = t_nb + matvecs(cg_j)
+        row.update(step_jacobi_ms=1e3 * jac, cg_per_step_jacobi=cg_j, floor_jacobi_ms=1e3 * floor_j,
+                   step_over_floor_jacobi=jac / floor_j)
     if "time_scale" in scene.info and scene.name.startswith("lobovsky"):
         row["sim_s_per_wall_s"] = solver.dt / t_step
         T = scene.info["time_scale"]
@@ -139,6 +149,9 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--full", action="store_true", help="2-D up to 192k particles, 3-D up to 57k")
+    ap.add_argument("--dx2", type=float, nargs="*", default=None, metavar="DX",
+                    help="the 2-D dam break's spacings in m instead of the quick or full list (none: skip the case)")
+    ap.add_argument("--dx3", type=float, nargs="*", default=None, metavar="DX", help="the same for the 3-D tank")
     ap.add_argument("--warm", type=int, default=20, help="steps run before timing (after compilation)")
     ap.add_argument("--steps", type=int, default=20, help="steps in the timed chunk")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the 1-CG-iteration timing")
@@ -154,9 +167,10 @@ def main(argv=None):
     config = jisph.Config(h_over_dx_max=1.4).replace(
         **{k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)})
     rows = []
-    cases = [(lambda dx: jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), FULL_2D if a.full else QUICK_2D),
-             (lambda dx: jisph.scenes.hydrostatic_tank(dim=3, dx=dx, depth=0.2, width=0.4, breadth=0.2),
-              FULL_3D if a.full else QUICK_3D)]
+    dx2 = a.dx2 if a.dx2 is not None else (FULL_2D if a.full else QUICK_2D)
+    dx3 = a.dx3 if a.dx3 is not None else (FULL_3D if a.full else QUICK_3D)
+    cases = [(lambda dx: jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), dx2),
+             (lambda dx: jisph.scenes.hydrostatic_tank(dim=3, dx=dx, depth=0.2, width=0.4, breadth=0.2), dx3)]
     for make, dxs in cases:
         for dx in dxs:
             row = bench(make(dx), config, a.warm, a.steps, breakdown=not a.no_breakdown, jacobi=a.jacobi)
@@ -166,17 +180,21 @@ def main(argv=None):
                   f"{row['particle_steps_per_s']:.3g} particle-steps/s  {row['pair_interactions_per_s']:.3g} pairs/s  "
                   f"floor {row['floor_ms']:7.1f} ms (rebuild {row['neighbour_rebuild_ms']:.1f} + {row['cg_per_step']:.0f} mat-vecs "
                   f"{row['k_matvec_ms']:.1f})  step/floor {row['step_over_floor']:.2f}"
-                  + (f"  1-CG step {row['step_1cg_ms']:.1f} ms" if "step_1cg_ms" in row else "")
-                  + (f", Jacobi {row['step_jacobi_ms']:.1f} ms ({row['cg_per_step_jacobi']:.0f} it)" if "step_jacobi_ms" in row else "")
+                  + (f"  1-CG step {row['step_1cg_ms']:.1f} ms ({row['step_1cg_over_floor']:.2f} floors)" if "step_1cg_ms" in row else "")
+                  + (f", Jacobi {row['step_jacobi_ms']:.1f} ms ({row['cg_per_step_jacobi']:.0f} it, floor "
+                     f"{row['floor_jacobi_ms']:.1f} ms, step/floor {row['step_over_floor_jacobi']:.2f})" if "step_jacobi_ms" in row else "")
                   + (f"  {row['sim_s_per_wall_s']:.2e} sim s / wall s, t* = 7 in {row['projected_wall_s_to_tstar7']:.0f} s"
                      if "sim_s_per_wall_s" in row else ""), flush=True)
+    if not rows:
+        raise SystemExit("no case to run: --dx2 and --dx3 both empty")
     keys = list(dict.fromkeys(list(rows[0]) + [k for r in rows for k in r]))
     with open(os.path.join(a.out, "benchmark.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
     show = ["case", "dim", "dx", "n_total", "step_ms", "cg_per_step", "particle_steps_per_s", "pair_interactions_per_s",
-            "floor_ms", "step_over_floor", "row_slots", "listed_per_row", "step_1cg_ms", "step_jacobi_ms", "cg_per_step_jacobi", "sim_s_per_wall_s"]
+            "floor_ms", "step_over_floor", "row_slots", "listed_per_row", "step_1cg_ms", "step_1cg_over_floor", "step_jacobi_ms",
+            "cg_per_step_jacobi", "floor_jacobi_ms", "step_over_floor_jacobi", "sim_s_per_wall_s"]
     with open(os.path.join(a.out, "benchmark.md"), "w") as f:
         f.write("| " + " | ".join(show) + " |\n|" + "---|" * len(show) + "\n")
         for r in rows:
