@@ -158,6 +158,38 @@ def _lattice_offsets(dim, reach):
     return np.stack([m.ravel() for m in mesh], -1).astype(float)
 
 
+STAGES = ("neighbours", "pairs", "wall_table", "markers", "surface", "renormalisation", "wall_pairs", "predictor",
+          "ppe", "multigrid_setup", "solve", "corrector", "positions", "wall_guard", "diagnostics")
+
+
+class Stages:
+    """The step's stages named in the compiled program: ``stage(name)`` closes the previous stage's
+    ``jax.named_scope("stage_<previous>")`` and opens ``stage_<name>`` (one of STAGES). Metadata
+    only: the compiled code is the same. A profile's thunks are summed by these names
+    (experiments/profile_step.py); the last stage is closed on leaving the ``with`` block, an
+    exception included."""
+
+    def __init__(self):
+        self._scope = None
+
+    def __call__(self, name: str | None):
+        if self._scope is not None:
+            self._scope.__exit__(None, None, None)
+            self._scope = None
+        if name is not None:
+            if name not in STAGES:
+                raise ValueError(f"unknown stage {name!r}; the stages are {STAGES}")
+            self._scope = jax.named_scope(f"stage_{name}")
+            self._scope.__enter__()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self(None)
+        return False
+
+
 class StepContext:
     """What effects see during one step. Expensive quantities are computed on first use only, so an
     effect that is not in the scene costs nothing (it is never traced)."""
@@ -325,14 +357,20 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
     # ---- the step --------------------------------------------------------------------------------
     def step(state: State, prm: Params):
+        with Stages() as stage:  # names the stages in the compiled step (experiments/profile_step.py)
+            return _step(state, prm, stage)
+
+    def _step(state: State, prm: Params, stage: Stages):
         # the neighbour cutoff and the wall layers are sized for h_over_dx_max: h is clipped to the
         # supported range (outside it the kernel support would be cut silently)
         h = jnp.clip(prm.h_over_dx, H_OVER_DX_RANGE[0], config.h_over_dx_max) * dx
         x, u, t = state.x, state.u, state.t
+        stage("neighbours")
         pts, (xw, uw, aw, xm) = points(x, t, prm)
         nbrs = search.update(pts, state.nbrs)
         idx_f = nbrs.idx[:n_f]
 
+        stage("pairs")
         # kinds of neighbours of the fluid rows
         is_fluid_j = idx_f < n_f
         is_wall_j = (idx_f >= n_f) & (idx_f < n_f + n_w)
@@ -343,6 +381,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         v_fluid = jnp.where(pf.mask & is_fluid_j, volume, 0.0).astype(dtype)
         v_all = v_fluid + jnp.where(pf.mask & is_wall_j, ops.gather(vol_w, idx_wall_local), 0.0)
 
+        stage("wall_table")
         # The wall table: the rows that list a wall neighbour (wall_rows, R of them, padded with
         # n_f) and those walls (R, Kw). Everything that concerns wall pairs only (markers, the
         # Neumann data, the free-surface veto, the wall guard) runs over it instead of over every
@@ -363,6 +402,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         wall_pairs = ops.pairs(x_r, pts, nbrs.wall_idx, kernel, h, valid=is_w)
         v_w = jnp.where(wall_pairs.mask, ops.gather(vol_w, wl), 0.0)
 
+        stage("markers")
         # markers: the fluid seen by the marker of wall w are the fluid rows that list w as a
         # neighbour (within cutoff + skin of X_w); their kernel weights at X'_w are scattered to w.
         # This keeps markers out of the neighbour list (in 3-D corners many markers coincide).
@@ -380,6 +420,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         # 0/0 enters the derivative (in float32 a floor of 1e-30 squares to 0)
         compl_safe = jnp.where(dry_m, 1.0, compl_m)
 
+        stage("surface")
         # 2. density and the free surface
         w0 = kernel.w(jnp.zeros((), dtype), h)
         rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
@@ -440,11 +481,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             clump = (div_r < div_r_alone) & ~(gap & (ratio_wet < 1.0))
             surface = (soft_surface & ~gap) | clump | (n_fluid_nb < 3)
         near_surf = surface | ops.max_over_neighbors(pf, ops.gather(surface, idx_fluid_only) & is_fluid_j)
+        stage("renormalisation")
         L = ops.renormalisation(pf, v_all, max_gain=config.max_gradient_gain)
         a_all = 2.0 * v_all * pf.f  # a_ij = 4 m F / (rho_i + rho_j) with rho = rho0
         a_f = jnp.where(is_fluid_j, a_all, 0.0)
         a_w = 2.0 * v_w * wall_pairs.f  # the wall pairs' (on the wall table)
 
+        stage("wall_pairs")
         # pair data for wall neighbours (n_pair, uw_pair: above)
         aw_pair = ops.gather(aw, wl)
         xw_minus_xi = -wall_pairs.xij
@@ -489,6 +532,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             hydro_elim = jnp.where(ceiling_surface_pair, 0.0, hydro_elim)
             hydro_marker = jnp.where(ceiling_surface_pair, 0.0, hydro_marker)
 
+        stage("predictor")
         # 3. predictor
         ctx = StepContext(
             config=config, dtype=dtype, dx=dx, dt=dt, h=h, u=u, x=x, pf=pf, L=L, a_all=a_all, v_all=v_all,
@@ -503,6 +547,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 acc = acc + e.accelerate(ctx, prm.effects.get(e.name, {}))
         u_star = u + dt * acc
 
+        stage("ppe")
         # 4. pressure Poisson equation
         u_star_j = ops.gather(u_star, idx_fluid_only)
         div_star = ops.row_sum(v_fluid * jnp.sum((u_star_j - u_star[:, None, :]) * pf.gradw, -1))
@@ -597,6 +642,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 pw = pw + rho0 * jnp.sum((g_j - aw) * (-(prm.marker_scale * dw)[:, None] * nw), -1)
             return jnp.where(dry_m, 0.0, pw), dry_m
 
+        stage("multigrid_setup")
         if grids is not None:  # from this step's matrix (not differentiated); the grids' part at most
             # Config.multigrid_refresh steps apart and after a step that wore it, kept in the state between
             def assemble():
@@ -612,6 +658,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         else:
             refresh, precond = False, None
 
+        stage("solve")
         def solve(rhs, p0):
             b = jnp.where(interior, rhs, diag * p_surf)
             return pressure.solve(matvec, b, p0, diag, tol=config.cg_tol, maxiter=config.cg_maxiter, precond=precond)
@@ -662,6 +709,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             p, info = solve(rhs, p0)
             iters = info.iterations
 
+        stage("corrector")
         # 5. corrector with the renormalised gradient (fluid and per-pair wall pressures)
         p_f = p
         if config.negative_pressure == "clamp":
@@ -675,12 +723,14 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         grad_p = ops.renormalised(L, grad_sum)
         u_new = u_star - dt * grad_p / rho0
 
+        stage("positions")
         # 6. positions and position corrections
         x_new = x + 0.5 * dt * (u + u_new)
         for e in shift_effects:
             with jax.named_scope(e.name):
                 x_new = x_new + e.shift(ctx, prm.effects.get(e.name, {}), x_new)
 
+        stage("wall_guard")
         # 6b. wall guard (docs/method.md): a fluid particle that ends the step inside the lattice cell of a wall
         # particle and behind that particle's surface plane is inside the solid; it is put back on
         # the plane and its approach velocity removed (counted in Diagnostics.wall_corrections).
@@ -765,6 +815,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                 x_new, u_new, inside_k, _ = plane_guard(x_new, u_new, flat_j)
                 inside = inside | inside_k
 
+        stage("diagnostics")
         p_wall, _ = marker_values(p)
 
         # diagnostics
