@@ -90,9 +90,9 @@ class NeighborSearch(NamedTuple):
         c = jnp.clip(c, 0, shape - 1)
         strides = np.cumprod((1,) + tuple(self.shape[:0:-1]))[::-1].astype(np.int32)
         lin = jnp.sum(c * jnp.asarray(strides), axis=1)
-        order = jnp.argsort(lin, stable=True).astype(jnp.int32)
-        rank = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # sorted position of each point
         n_cells = int(np.prod(self.shape))
+        order = sort_by_cell(lin, n_cells)
+        rank = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # sorted position of each point
         counts = jax.ops.segment_sum(jnp.ones(n, jnp.int32), lin, num_segments=n_cells)
         starts = jnp.cumsum(counts) - counts
         cell_over = jnp.max(counts) > cell_capacity
@@ -172,6 +172,20 @@ class NeighborSearch(NamedTuple):
     def rebuild(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: always rebuild (same capacities); for benchmarks."""
         return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape)
+
+
+def sort_by_cell(lin, n_cells: int):
+    """The points' order sorted by cell ``lin`` (n,) int32 in [0, n_cells), ties by index (a stable
+    sort). Where cell and index fit in 32 bits together (static: e.g. 64k points in 64k cells), one
+    unsigned key (cell << bits | index) is sorted; the keys are unique, so the order is the stable
+    one: at 9.6k points 0.19-0.39 ms against 0.87-1.96 ms for ``argsort(stable=True)``, whose
+    comparator sorts the key and the index together (docs/results.md, throughput). Else that argsort."""
+    n = lin.shape[0]
+    bits = max(1, int(n - 1).bit_length())
+    if max(1, int(n_cells - 1).bit_length()) + bits > 32:
+        return jnp.argsort(lin, stable=True).astype(jnp.int32)
+    key = (lin.astype(jnp.uint32) << bits) | jnp.arange(n, dtype=jnp.uint32)
+    return (lax.sort(key) & jnp.uint32((1 << bits) - 1)).astype(jnp.int32)
 
 
 def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3,

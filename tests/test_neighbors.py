@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jisph.neighbors import brute_force_neighbors, make_neighbor_search, select_kept
+from jisph.neighbors import brute_force_neighbors, make_neighbor_search, select_kept, sort_by_cell
 
 
 def _sets(idx, n):
@@ -122,3 +122,16 @@ def test_select_kept_is_a_stable_compaction(groups, slots, capacity):
         n = min(len(cols), capacity)
         assert filled[i].tolist() == [True] * n + [False] * (capacity - n)
         assert (group[i, :n] * slots + slot[i, :n]).tolist() == cols[:capacity].tolist()
+
+
+@pytest.mark.parametrize("n, n_cells", [(1, 1), (2, 1), (9606, 3500), (1000, 7), (4096, 2**20), (70000, 2**16)])
+def test_sort_by_cell_is_the_stable_sort(n, n_cells):
+    """The same order as numpy's stable argsort of the cells (ties by index), by the packed key where
+    cell and index fit in 32 bits (4096 points in 2^20 cells: all 32, the top bit included) and by
+    argsort where they do not (70k points in 64k cells: 33), for few cells (many ties) and many."""
+    rng = np.random.default_rng(n)
+    lin = rng.integers(0, n_cells, n).astype(np.int32)
+    lin[: n // 3] = np.sort(lin[: n // 3])  # partly sorted, as particles mostly keep their order
+    got = np.asarray(jax.jit(sort_by_cell, static_argnums=1)(jnp.asarray(lin), n_cells))
+    assert got.dtype == np.int32
+    assert got.tolist() == np.argsort(lin, kind="stable").tolist()
