@@ -1,0 +1,126 @@
+"""Golden results that pin the step's behaviour across restructuring: final State and stacked
+Diagnostics of short runs, and float64 gradients wrt h/dx and marker distance, compared bit for bit
+with what the step computed before it was split into units (tests/golden/*.npz, recorded on the CPU
+by ``python tests/test_golden.py --record``; re-record only for a change meant to alter the physics,
+and say why in the commit).
+
+These are regression pins, not physics checks: the physics is asserted against theory, experiment
+and finite differences elsewhere (test_hydrostatic, test_dam_break, test_gradients, ...).
+Bit-for-bit holds on XLA:CPU for the same jax version; scatter-adds on GPUs are unordered.
+"""
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jisph
+
+GOLDEN = os.path.join(os.path.dirname(__file__), "golden")
+
+
+def _tank2d(**kw):
+    return jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, offset=0.3, **kw)
+
+
+# name -> (scene builder, Config keyword arguments, steps); marker_scale from the treatment's default
+CASES = {
+    "tank2d_mvmrg": (_tank2d, dict(), 30),
+    "tank2d_pseudo_neumann": (_tank2d, dict(boundary="pseudo_neumann"), 30),
+    "tank2d_pseudo_neumann_plain_slip_jacobi": (
+        _tank2d, dict(boundary="pseudo_neumann", marker_interpolation="plain", wall_velocity="slip",
+                      preconditioner="jacobi"), 30),
+    "tank2d_mvmrg_lagged": (_tank2d, dict(mvmrg_lagged=True, mvmrg_sweeps=0), 30),
+    "slope2d_mvmrg": (lambda: jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, slope_deg=60.0),
+                      dict(), 30),
+    "dam_break2d_10mm": (lambda: jisph.scenes.lobovsky_dam_break(dim=2, dx=0.01, water_height=0.3), dict(), 40),
+    "cylinder2d": (lambda: jisph.scenes.obstacle_dam_break(dx=0.02, obstacle="cylinder"), dict(), 40),
+    "tank3d": (lambda: jisph.scenes.hydrostatic_tank(dim=3, dx=0.04, depth=0.16, width=0.2, breadth=0.16), dict(), 20),
+}
+STATE_FIELDS = ("x", "u", "p", "p_wall", "t", "step", "surface")
+
+
+def _config(kw, **extra):
+    return jisph.Config(**{**kw, **extra})
+
+
+def run_case(name):
+    build, kw, n = CASES[name]
+    scene = build()
+    cfg = _config(kw)
+    params = jisph.default_params(scene, boundary=kw.get("boundary", "mvmrg"))
+    solver = jisph.make_solver(scene, cfg, params)
+    state = solver.reallocate(solver.init(params), params, extra_capacity=8)
+    state, diag = jax.jit(lambda s, p: jisph.rollout(solver.step, s, p, n))(state, params)
+    out = {f"state.{k}": np.asarray(getattr(state, k)) for k in STATE_FIELDS}
+    out.update({f"diag.{k}": np.asarray(v) for k, v in vars(diag).items() if v is not None})
+    return out
+
+
+GRADIENT_CASES = ("mvmrg", "pseudo_neumann")
+
+
+def gradient_case(boundary):
+    """d/d(h/dx) and d/d(marker_scale) of a float64 loss over 10 steps of a stirred 2-D tank."""
+    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, offset=0.3)
+    cfg = _config(dict(boundary=boundary) if boundary != "mvmrg" else {}, dtype="float64", cg_tol=1e-12,
+                  cg_maxiter=3000)
+    p0 = jisph.default_params(scene, boundary=boundary)
+    solver = jisph.make_solver(scene, cfg, p0)
+    st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+    st0 = st0.replace(u=st0.u + 0.05 * jnp.sin(10.0 * st0.x[:, ::-1]))
+    scale = (scene.rho0 * 9.81 * 0.1) ** 2
+
+    def loss(h, m):
+        s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h, marker_scale=m), 10)
+        return jnp.mean(d.sensors**2) / scale + jnp.mean(s.p**2) / scale
+
+    val, (gh, gm) = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(jnp.asarray(1.3), p0.marker_scale)
+    return {"loss": np.asarray(val), "d_h_over_dx": np.asarray(gh), "d_marker_scale": np.asarray(gm)}
+
+
+def _compare(name, got):
+    ref = np.load(os.path.join(GOLDEN, f"{name}.npz"))
+    assert sorted(ref.files) == sorted(got), f"{name}: fields {sorted(ref.files)} against {sorted(got)}"
+    for k in ref.files:
+        a, b = ref[k], got[k]
+        assert a.shape == b.shape and a.dtype == b.dtype, f"{name}: {k}: {a.shape} {a.dtype} against {b.shape} {b.dtype}"
+        if not np.array_equal(a, b, equal_nan=True):
+            diff = np.max(np.abs(a.astype(float) - b.astype(float)))
+            raise AssertionError(f"{name}: {k} differs from the golden result (largest difference {diff:.3g})")
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_short_runs_are_unchanged(name):
+    _compare(name, run_case(name))
+
+
+@pytest.fixture
+def x64():
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)
+
+
+@pytest.mark.parametrize("boundary", GRADIENT_CASES)
+def test_float64_gradients_are_unchanged(boundary, x64):
+    _compare(f"gradient_{boundary}", gradient_case(boundary))
+
+
+def record():
+    os.makedirs(GOLDEN, exist_ok=True)
+    for name in CASES:
+        np.savez(os.path.join(GOLDEN, f"{name}.npz"), **run_case(name))
+        print("recorded", name)
+    jax.config.update("jax_enable_x64", True)
+    for b in GRADIENT_CASES:
+        g = gradient_case(b)
+        np.savez(os.path.join(GOLDEN, f"gradient_{b}.npz"), **g)
+        print("recorded gradient", b, {k: float(v) for k, v in g.items()})
+
+
+if __name__ == "__main__":
+    if "--record" in sys.argv:
+        record()
