@@ -62,8 +62,8 @@ def run_point(case, point, full):
     sys.path.insert(0, HERE)
     o = {**BASE, **point}
     h_max = max(1.4 if case == "lobovsky" else 1.6, o["h_over_dx"])
-    config = dict(kernel=o["kernel"], cg_tol=o["cg_tol"], cg_maxiter=o["cg_maxiter"], boundary=o["boundary"],
-                  cfl=o["cfl"], dtype=o["dtype"], h_over_dx_max=h_max)
+    config = {"kernel": o["kernel"], "ppe.tol": o["cg_tol"], "ppe.maxiter": o["cg_maxiter"], "boundary": o["boundary"],
+              "cfl": o["cfl"], "dtype": o["dtype"], "h_over_dx_max": h_max}
     params = dict(h_over_dx=o["h_over_dx"], boundary=o["boundary"])
     if case == "hydrostatic":
         import hydrostatic

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
 import os
 import time
@@ -131,10 +132,10 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
                step_over_floor=t_step / (t_nb + t_k), row_slots=int(state.nbrs.idx.shape[1]),
                listed_per_row=float(jnp.mean(jnp.sum(state.nbrs.idx[:scene.n_fluid] < n_total, axis=1))))
     if breakdown:
-        one, _ = _time_chunk(jisph.make_solver(scene, config.replace(cg_maxiter=1), params), params, state, n_steps)
+        one, _ = _time_chunk(jisph.make_solver(scene, config.replace(ppe=dataclasses.replace(config.ppe, maxiter=1)), params), params, state, n_steps)
         row.update(step_1cg_ms=1e3 * one, step_1cg_over_floor=one / (t_nb + t_k))
     if jacobi:
-        jac, cg_j = _time_chunk(jisph.make_solver(scene, config.replace(preconditioner="jacobi"), params), params,
+        jac, cg_j = _time_chunk(jisph.make_solver(scene, config.replace(ppe=dataclasses.replace(config.ppe, preconditioner="jacobi")), params), params,
                                 state, n_steps)
         floor_j = t_nb + matvecs(cg_j)
         row.update(step_jacobi_ms=1e3 * jac, cg_per_step_jacobi=cg_j, floor_jacobi_ms=1e3 * floor_j,
@@ -157,15 +158,15 @@ def main(argv=None):
     ap.add_argument("--no-breakdown", action="store_true", help="skip the 1-CG-iteration timing")
     ap.add_argument("--jacobi", action="store_true", help="also time the Jacobi preconditioner (slow at large N)")
     ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="jisph.Config fields, e.g. neighbor_capacity=1.3 (values read as TOML)")
+                    help="jisph.Config fields and dotted options, e.g. neighbor_capacity=1.3 ppe.tol=1e-4 (values read as TOML)")
     ap.add_argument("--out", default="results/benchmark")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     # the dam break as experiments/lobovsky.py runs it (neighbour cutoff for h/dx <= 1.4)
     import tomllib
 
-    config = jisph.Config(h_over_dx_max=1.4).replace(
-        **{k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)})
+    config = jisph.Config(h_over_dx_max=1.4).updated(
+        {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)})
     rows = []
     dx2 = a.dx2 if a.dx2 is not None else (FULL_2D if a.full else QUICK_2D)
     dx3 = a.dx3 if a.dx3 is not None else (FULL_3D if a.full else QUICK_3D)

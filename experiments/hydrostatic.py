@@ -34,7 +34,7 @@ CASES = {
 def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=False, config_overrides=None,
              params_overrides=None):
     scene = jisph.scenes.hydrostatic_tank(dx=dx, **scene_kw)
-    config = jisph.Config(**{"boundary": boundary, "h_over_dx_max": h_max, **(config_overrides or {})})
+    config = jisph.Config().updated({"boundary": boundary, "h_over_dx_max": h_max, **(config_overrides or {})})
     params = jisph.default_params(scene, boundary=boundary, **(params_overrides or {}))
     solver = jisph.make_solver(scene, config, params)
     state = solver.init(params)

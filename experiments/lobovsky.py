@@ -51,7 +51,7 @@ SMOOTH = 0.02  # t* moving-average width before comparing with the band
 SOUND_SPEED = 60.0  # m/s, the default Params.sound_speed (WCSPH codes use 20-40 m/s for this case)
 SHIFTING = 0.1  # the default particle-shifting coefficient of the scene (D = SHIFTING h^2)
 JITTER = 1e-4  # --realisations: initial positions moved by up to this many dx (0.5 um at 5 mm)
-FAST = {"cfl": 0.4, "mvmrg_lagged": True, "mvmrg_sweeps": 0}  # --fast (docs/results.md, throughput)
+FAST = {"cfl": 0.4, "boundary.lagged": True, "boundary.sweeps": 0}  # --fast (docs/results.md, throughput)
 
 
 def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None,
@@ -62,7 +62,7 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
         rng = np.random.default_rng(seed)
         scene = dataclasses.replace(scene, fluid_x=scene.fluid_x + JITTER * dx * rng.uniform(-1, 1, scene.fluid_x.shape))
     params = jisph.default_params(scene, **(params_overrides or {}))
-    config = jisph.Config(**{"h_over_dx_max": 1.4, **(config_overrides or {})})
+    config = jisph.Config().updated({"h_over_dx_max": 1.4, **(config_overrides or {})})
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]
     chunk = 100
@@ -167,7 +167,7 @@ def main(argv=None):
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/lobovsky")
     ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="jisph.Config fields, e.g. max_gradient_gain=3 cg_tol=1e-4 (values read as TOML)")
+                    help="jisph.Config fields and dotted options, e.g. max_gradient_gain=3 ppe.tol=1e-4 (values read as TOML)")
     ap.add_argument("--params", nargs="*", default=[], metavar="KEY=VALUE",
                     help="jisph.default_params arguments: h_over_dx, marker_scale, relaxation_time, sound_speed "
                          "(default sound_speed=60; inf: incompressible)")

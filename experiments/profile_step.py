@@ -133,7 +133,7 @@ def main(argv=None):
 
     scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3, gate_speed=4.53, shifting=SHIFTING)
     params = jisph.default_params(scene, sound_speed=SOUND_SPEED)
-    config = jisph.Config(h_over_dx_max=1.4, **(FAST if a.fast else {}))
+    config = jisph.Config(h_over_dx_max=1.4).updated(FAST if a.fast else {})
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]
     n_warm = int(round(a.tstar * T / solver.dt / a.steps)) * a.steps

@@ -214,9 +214,23 @@ def cmd_scenes(out=None):
         for k, (_, d) in builder_parameters(builder).items():
             w(f"      {k} = {_fmt(d)}")
     w("\n[config] (jisph.Config):")
-    for k, (_, d) in config_fields().items():
-        w(f"      {k} = {_fmt(d)}")
-    w("\n[params] (jisph.default_params; marker_scale defaults to 1 for mvmrg, 2 for pseudo_neumann):")
+    tables = {}
+    for k, v in config_fields().items():
+        if isinstance(v, dict):
+            tables[k] = v
+        else:
+            w(f"      {k} = {_fmt(v[1])}")
+    for k, opts in tables.items():
+        if k == "boundary":
+            from .boundary import BOUNDARIES
+
+            for b, bopts in opts.items():
+                args = ", ".join(f"{o} = {_fmt(d)}" for o, (_, d) in bopts.items())
+                w(f"  [config.boundary] name = \"{b}\" (marker_scale {BOUNDARIES[b].default_marker_scale:g}): "
+                  f"{args or '(no options)'}")
+        else:
+            w(f"  [config.{k}]: " + ", ".join(f"{o} = {_fmt(d)}" for o, (_, d) in opts.items()))
+    w("\n[params] (jisph.default_params; marker_scale defaults to the treatment's, above):")
     for k, (_, d) in params_fields().items():
         w(f"      {k} = {_fmt(d)}")
     w("\n[effects.NAME] (jisph.effects.EFFECTS; effects.NAME = false removes one, true adds one):")

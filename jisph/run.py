@@ -219,8 +219,8 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
                     f"is fluid particle {worst} at x = {np.round(np.asarray(new.x)[worst], 4).tolist()}; "
                     f"output kept up to t = {float(state.t):.6g} s", hist, state)
         res = float(jnp.max(diag.cg_residual))
-        if res > 10 * solver.config.cg_tol:
-            hist.warnings.append(f"t = {float(new.t):.4g} s: CG relative residual up to {res:.2e} (cg_tol {solver.config.cg_tol:g})")
+        if res > 10 * solver.config.ppe.tol:
+            hist.warnings.append(f"t = {float(new.t):.4g} s: CG relative residual up to {res:.2e} (cg_tol {solver.config.ppe.tol:g})")
         if int(jnp.min(diag.n_surface)) == 0:
             hist.warnings.append(f"t = {float(new.t):.4g} s: no free-surface particle (the PPE has no Dirichlet row)")
         state = new

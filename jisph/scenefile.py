@@ -17,9 +17,15 @@ A scene file names a scene of ``jisph.scenes.SCENES`` and sets what the run need
     water_height = 0.3
     gate_speed = 4.53           # an argument that may be None takes the string "none"
 
-    [config]                    # fields of jisph.Config (boundary, kernel, cg_tol, h_over_dx_max, cfl, ...)
-    boundary = "mvmrg"
+    [config]                    # fields of jisph.Config (kernel, h_over_dx_max, cfl, dt, dtype, ...)
     h_over_dx_max = 1.4
+
+    [config.boundary]           # the wall treatment (jisph.boundary.BOUNDARIES) and its options; or
+    name = "pseudo_neumann"     # boundary = "pseudo_neumann" in [config] for its defaults
+    marker = "plain"
+
+    [config.ppe]                # option tables: ppe, surface, walls, guard (see `jisph scenes`)
+    tol = 1e-5
 
     [params]                    # h_over_dx, marker_scale, relaxation_time, sound_speed (jisph.default_params;
     h_over_dx = 1.3             # marker_scale defaults to 1 under mvmrg, 2 under pseudo_neumann)
@@ -37,7 +43,7 @@ A scene file names a scene of ``jisph.scenes.SCENES`` and sets what the run need
     face = 0.0042               # m, optional (default 0: a point)
 
 Overrides (``--set`` on the command line) are ``key=value`` with a dotted key, for example
-``parameters.dx=0.02``, ``config.boundary=pseudo_neumann``, ``end_time=1``,
+``parameters.dx=0.02``, ``config.boundary=pseudo_neumann``, ``config.ppe.tol=1e-6``, ``end_time=1``,
 ``effects.particle_shifting=false``; the value is read as a TOML value and, if it is not one, taken as a
 bare string. They are applied to the file's table before it is checked.
 
@@ -131,7 +137,7 @@ class RunSpec:
         return dict(
             scene=self.scene_name,
             parameters=_jsonable(self.parameters),
-            config=_jsonable(dataclasses.asdict(self.config)),
+            config=_jsonable(config_table(self.config)),
             params=_jsonable(self.params),
             effects={e.name: _jsonable(_effect_values(e)) for e in sc.effects},
             sensors=[dict(name=s.name, position=list(map(float, s.position)), normal=list(map(float, s.normal)),
@@ -160,9 +166,98 @@ def builder_parameters(builder) -> dict:
 
 
 def config_fields() -> dict:
-    """Config field -> (annotation, default)."""
-    hints = typing.get_type_hints(Config)
-    return {f.name: (hints.get(f.name), f.default) for f in dataclasses.fields(Config)}
+    """The keys of [config]: scalar Config field -> (annotation, default); option table (walls,
+    surface, ppe, guard) -> {option: (annotation, default)}; ``boundary`` -> {treatment name:
+    {option: (annotation, default)}}."""
+    from .boundary import BOUNDARIES
+    from .config import OPTIONS
+
+    out = {}
+    for name, (tp, d) in _dataclass_fields(Config).items():
+        if name == "boundary":
+            out[name] = {b: _dataclass_fields(cls) for b, cls in BOUNDARIES.items()}
+        elif name in OPTIONS:
+            out[name] = _dataclass_fields(OPTIONS[name])
+        else:
+            out[name] = (tp, d)
+    return out
+
+
+def _dataclass_fields(cls) -> dict:
+    hints = typing.get_type_hints(cls)
+    return {f.name: (hints.get(f.name), f.default if f.default is not dataclasses.MISSING else f.default_factory())
+            for f in dataclasses.fields(cls)}
+
+
+def config_table(config: Config) -> dict:
+    """A Config as the [config] table that rebuilds it (the treatment as {"name": ..., options})."""
+    out = {}
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if f.name == "boundary":
+            out[f.name] = {"name": v.name, **dataclasses.asdict(v)}
+        elif dataclasses.is_dataclass(v):
+            out[f.name] = dataclasses.asdict(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def _load_config(ck, table) -> Config:
+    """The [config] table as a Config: each key checked against its field or option, old flat keys
+    named with what replaced them, each value the option itself refuses named by its dotted key."""
+    from .boundary import BOUNDARIES
+    from .config import OPTIONS, renamed
+
+    fields = config_fields()
+    for k in table:
+        why = renamed(k)
+        if why:
+            raise ck.error(f"config.{k}", why)
+    ck.keys(table, tuple(fields), "config")
+    kw = {}
+    for k, v in table.items():
+        if k == "boundary":
+            kw[k] = _load_boundary(ck, v, BOUNDARIES)
+        elif k in OPTIONS:
+            opts = ck.fields(v if isinstance(v, dict) else ck.table(table, k), fields[k], f"config.{k}")
+            for o, ov in opts.items():  # name the option the class rejects
+                try:
+                    OPTIONS[k](**{o: ov})
+                except ValueError as e:
+                    raise ck.error(f"config.{k}.{o}", str(e)) from None
+            kw[k] = OPTIONS[k](**opts)
+        else:
+            kw[k] = ck.value(v, f"config.{k}", *fields[k])
+            try:
+                Config(**{k: kw[k]})
+            except ValueError as e:
+                raise ck.error(f"config.{k}", str(e)) from None
+    try:
+        return Config(**kw)
+    except ValueError as e:
+        raise ck.error("config", str(e)) from None
+
+
+def _load_boundary(ck, v, registry):
+    """``config.boundary``: a registered treatment's name, or a table with ``name`` (default
+    "mvmrg") and that treatment's options."""
+    spec = {"name": v} if isinstance(v, str) else v
+    if not isinstance(spec, dict):
+        raise ck.error("config.boundary", f"expected a treatment's name or a table, got {_type_name(v)} {v!r}")
+    spec = dict(spec)
+    name = spec.pop("name", "mvmrg")
+    if name not in registry:
+        raise ck.error("config.boundary" + (".name" if not isinstance(v, str) else ""),
+                       f"{name!r} is not a wall treatment; allowed: " + ", ".join(registry))
+    cls = registry[name]
+    opts = ck.fields(spec, _dataclass_fields(cls), "config.boundary")
+    for o, ov in opts.items():
+        try:
+            cls(**{o: ov})
+        except ValueError as e:
+            raise ck.error(f"config.boundary.{o}", str(e)) from None
+    return cls(**opts)
 
 
 def params_fields() -> dict:
@@ -339,6 +434,8 @@ def apply_overrides(data: dict, overrides) -> dict:
         node = data
         for i, p in enumerate(parts[:-1]):
             nxt = node.get(p)
+            if isinstance(nxt, str) and parts[:i + 1] == ["config", "boundary"]:  # a treatment by name
+                nxt = node[p] = {"name": nxt}
             if nxt is None or isinstance(nxt, bool):
                 nxt = node[p] = {}
             elif not isinstance(nxt, dict):
@@ -410,17 +507,7 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
     resolved = {k: (kwargs[k] if k in kwargs else d) for k, (_, d) in bparams.items()}
 
     # config
-    cfields = config_fields()
-    ckw = ck.fields(ck.table(data, "config"), cfields, "config")
-    for k, v in ckw.items():  # name the field Config rejects
-        try:
-            Config(**{k: v})
-        except ValueError as e:
-            raise ck.error(f"config.{k}", str(e)) from None
-    try:
-        config = Config(**ckw)
-    except ValueError as e:
-        raise ck.error("config", str(e)) from None
+    config = _load_config(ck, ck.table(data, "config"))
 
     # params
     pfields = params_fields()
@@ -435,7 +522,7 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
             v = default
         params[k] = v
     if params.get("marker_scale") is None:
-        params["marker_scale"] = 1.0 if config.boundary == "mvmrg" else 2.0
+        params["marker_scale"] = config.boundary.default_marker_scale
     lo, hi = 1.0, config.h_over_dx_max
     if not lo <= params["h_over_dx"] <= hi:
         raise ck.error("params.h_over_dx", f"{params['h_over_dx']} outside [{lo}, {hi}] (the upper end is "

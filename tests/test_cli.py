@@ -71,7 +71,7 @@ def test_run_output_has_fluid_and_walls_and_sampled_sensors(tiny_run):
     # still water: the bottom sensor reads rho g depth
     rho_g_h = 997.0 * 9.81 * DEPTH
     assert abs(np.mean(sens["p"][:, 0]) / rho_g_h - 1) < 0.10
-    assert meta["parameters"]["dx"] == 0.05 and meta["config"]["boundary"] == "mvmrg"
+    assert meta["parameters"]["dx"] == 0.05 and meta["config"]["boundary"]["name"] == "mvmrg"
     assert "scene = \"hydrostatic\"" in meta["scene_toml"]
 
 

@@ -82,7 +82,7 @@ def test_wall_guard_moves_a_particle_out_of_the_floor_but_not_one_beside_a_conve
     gate_top = 0.3 + 0.1
     moved = {}
     for guard in (True, False):
-        solver = jisph.make_solver(scene, jisph.Config(wall_guard=guard), params)
+        solver = jisph.make_solver(scene, jisph.Config(guard={"enabled": guard}), params)
         st = solver.init(params)
         x = st.x.at[0].set(jnp.asarray([0.3, -0.25 * dx]))  # inside the floor
         x = x.at[1].set(jnp.asarray([0.6 - 0.3 * dx, gate_top + 0.3 * dx]))  # beside the gate's top corner

@@ -82,7 +82,7 @@ def test_no_slip_walls_brake_a_flow_along_the_floor_more_than_slip_walls():
         u = np.zeros_like(sc.fluid_x)
         u[:, 0] = 0.2
         sc = jisph.Scene(**{**sc.__dict__, "fluid_u": u})
-        solver = jisph.make_solver(sc, jisph.Config(wall_velocity=wall_velocity))
+        solver = jisph.make_solver(sc, jisph.Config(walls={"velocity": wall_velocity}))
         params = jisph.default_params(sc)
         st, _ = jisph.simulate(solver, solver.init(params), params, 10, chunk=10, snapshot_every=0)
         low = sc.fluid_x[:, 1] < 0.03  # the layers next to the floor

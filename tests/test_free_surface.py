@@ -34,33 +34,6 @@ def test_a_tight_clump_of_spray_is_on_the_free_surface():
     assert np.all(np.isfinite(np.asarray(new.x)))
 
 
-def test_a_uniform_surface_pressure_moves_the_water_as_zero_does():
-    """The Dirichlet value of the surface rows, rho0 |g| dx / 2 (Config.surface_pressure "half_layer"),
-    is the same at every row, so by linearity of the pressure equation it shifts the pressure of the
-    connected water by that constant and leaves its gradient, hence the motion, as with p = 0 at the
-    surface. The value that follows the local normal ("half_layer_normal") varies along a ragged
-    surface and pushes the water (it drove the 2-D still tank unstable at dx = 10 mm after 7 s)."""
-    dx = 0.02
-    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=dx)
-    rng = np.random.default_rng(0)
-    x = scene.fluid_x.copy()
-    top = x[:, 1] > x[:, 1].max() - 0.5 * dx
-    x[top] += rng.uniform(-0.25, 0.25, (int(top.sum()), 2)) * dx  # a ragged surface layer
-    scene = dataclasses.replace(scene, fluid_x=x)
-    params = jisph.default_params(scene)
-    out = {}
-    for sp in ("zero", "half_layer", "half_layer_normal"):
-        solver = jisph.make_solver(scene, jisph.Config(surface_pressure=sp), params)
-        new, _ = jax.jit(solver.step)(solver.init(params), params)
-        out[sp] = (np.asarray(new.u, float), np.asarray(new.p, float))
-    shift = scene.rho0 * 9.81 * dx / 2
-    np.testing.assert_allclose(out["half_layer"][1], out["zero"][1] + shift, atol=1e-3 * shift)
-    same = np.max(np.abs(out["half_layer"][0] - out["zero"][0]))
-    pushed = np.max(np.abs(out["half_layer_normal"][0] - out["zero"][0]))
-    assert same < 2e-5, same  # m/s (measured 4e-7: round-off and the solve's 1e-5 tolerance)
-    assert pushed > 2e-4, pushed  # the normal-following value moves the ragged surface (measured 1.1e-3)
-
-
 def test_spray_beside_a_vertical_wall_falls_freely():
     """A lone particle 0.5 dx from one vertical wall, a pair (one above the other) by the other wall,
     and the same two in the middle of the tank, 0.1 m above the water, thrown up at 2 m/s: gravity
@@ -92,8 +65,8 @@ def test_spray_beside_a_vertical_wall_falls_freely():
 def test_drops_under_a_lid_fall_freely():
     """Drops touching a lid (0.5 dx under it: a lone one, a pair side by side) and one 1.5 dx under it,
     at rest, 0.2 m above the water of a closed tank: all fall as in free fall. A ceiling's hydrostatic
-    offset, -rho0 g d, sucked a surface particle against it with gravity's own force: with
-    ``ceiling_holds_surface`` (the old behaviour) the touching drops still hang after 0.1 s."""
+    offset, -rho0 g d, sucked a surface particle against it with gravity's own force: when the
+    ceiling held surface rows by it the touching drops still hung after 0.1 s (3e-9 m/s)."""
     base = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02)
     dx, top = base.dx, float(base.fluid_x[:, 1].max())
     width = float(base.domain[1][0])
@@ -105,14 +78,9 @@ def test_drops_under_a_lid_fall_freely():
                                 fluid_p=np.concatenate([base.fluid_p, np.zeros(len(drops))]),
                                 domain=(base.domain[0], np.array([width, y_lid])))
     k = base.n_fluid
-    out = {}
-    for holds in (False, True):
-        solver = jisph.make_solver(scene, jisph.Config(ceiling_holds_surface=holds))
-        params = jisph.default_params(scene)
-        n = int(0.1 / solver.dt)
-        state, _ = jisph.simulate(solver, solver.init(params), params, n, chunk=n, snapshot_every=0)
-        out[holds] = (float(state.t), np.asarray(state.u[k:, 1]))
-    t, v = out[False]
+    solver = jisph.make_solver(scene, jisph.Config())
+    params = jisph.default_params(scene)
+    n = int(0.1 / solver.dt)
+    state, _ = jisph.simulate(solver, solver.init(params), params, n, chunk=n, snapshot_every=0)
+    t, v = float(state.t), np.asarray(state.u[k:, 1])
     np.testing.assert_allclose(v, -9.81 * t, atol=2e-3)  # 0.98 m/s down (measured within 1e-5)
-    t, v = out[True]
-    assert np.all(np.abs(v[:3]) < 0.1), v  # they hung (measured 3e-9 m/s)

@@ -30,9 +30,9 @@ CASES = {
     "tank2d_mvmrg": (_tank2d, dict(), 30),
     "tank2d_pseudo_neumann": (_tank2d, dict(boundary="pseudo_neumann"), 30),
     "tank2d_pseudo_neumann_plain_slip_jacobi": (
-        _tank2d, dict(boundary="pseudo_neumann", marker_interpolation="plain", wall_velocity="slip",
-                      preconditioner="jacobi"), 30),
-    "tank2d_mvmrg_lagged": (_tank2d, dict(mvmrg_lagged=True, mvmrg_sweeps=0), 30),
+        _tank2d, dict(boundary={"name": "pseudo_neumann", "marker": "plain"}, walls={"velocity": "slip"},
+                      ppe={"preconditioner": "jacobi"}), 30),
+    "tank2d_mvmrg_lagged": (_tank2d, dict(boundary={"name": "mvmrg", "lagged": True, "sweeps": 0}), 30),
     "slope2d_mvmrg": (lambda: jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, slope_deg=60.0),
                       dict(), 30),
     "dam_break2d_10mm": (lambda: jisph.scenes.lobovsky_dam_break(dim=2, dx=0.01, water_height=0.3), dict(), 40),
@@ -65,8 +65,7 @@ GRADIENT_CASES = ("mvmrg", "pseudo_neumann")
 def gradient_case(boundary):
     """d/d(h/dx) and d/d(marker_scale) of a float64 loss over 10 steps of a stirred 2-D tank."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, offset=0.3)
-    cfg = _config(dict(boundary=boundary) if boundary != "mvmrg" else {}, dtype="float64", cg_tol=1e-12,
-                  cg_maxiter=3000)
+    cfg = _config(dict(boundary=boundary), dtype="float64", ppe={"tol": 1e-12, "maxiter": 3000})
     p0 = jisph.default_params(scene, boundary=boundary)
     solver = jisph.make_solver(scene, cfg, p0)
     st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)

@@ -16,7 +16,7 @@ def x64():
 
 
 def _loss_fn(scene, n_steps, chunk=None, kick=0.0):
-    cfg = jisph.Config(dtype="float64", cg_tol=1e-13, cg_maxiter=3000)
+    cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000})
     p0 = jisph.default_params(scene)
     solver = jisph.make_solver(scene, cfg, p0)
     st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
@@ -74,7 +74,7 @@ def test_float32_gradient_is_finite_and_agrees_with_float64():
         jax.config.update("jax_enable_x64", dtype == "float64")
         try:
             p0 = jisph.default_params(scene)
-            solver = jisph.make_solver(scene, jisph.Config(dtype=dtype, cg_tol=1e-6 if dtype == "float32" else 1e-12), p0)
+            solver = jisph.make_solver(scene, jisph.Config(dtype=dtype, ppe={"tol": 1e-6 if dtype == "float32" else 1e-12}), p0)
             st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
 
             def loss(h, m):

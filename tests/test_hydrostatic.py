@@ -47,12 +47,12 @@ def test_at_rest_and_outside_the_walls(tank_run):
 
 
 def test_lagged_mvmrg_correction_holds_an_off_grid_tank():
-    """Config.mvmrg_lagged (the deferred correction from the last step's pressure, one solve per
+    """MVMRG.lagged (the deferred correction from the last step's pressure, one solve per
     step) on a tank 0.3 dx off the wall grid, where the correction matters: rho g H at the floor within
     3 % at this coarse dx (10 layers; the default treatment reads -2.4 % here, -1.1 % at dx = 10 mm)
     and the water at rest."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.2, width=0.4, offset=0.3)
-    config = jisph.Config(boundary="mvmrg", mvmrg_lagged=True, mvmrg_sweeps=0)
+    config = jisph.Config(boundary=jisph.boundary.MVMRG(lagged=True, sweeps=0))
     params = jisph.default_params(scene)
     solver = jisph.make_solver(scene, config, params)
     n = int(math.ceil(0.6 / solver.dt / 50)) * 50
@@ -107,11 +107,6 @@ def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure
     assert np.max(np.abs(err)) < 0.03 * scene.rho0 * 9.81 * dx  # the plain tank: 0.02 rho0 g dx (CG tolerance)
     near = np.linalg.norm(x - np.array([0.25, 0.09]), axis=1) < 0.06 + 1.6 * dx
     assert not np.any(np.asarray(state.surface)[near])  # no particle next to the disc is "free surface"
-    for kw in (dict(ppe_hydrostatic_consistency=False), dict(wall_gap_not_surface=False)):
-        _, solver_off, _, _ = _disc_in_still_water(dx, jisph.Config(**kw))
-        state_off, _ = jax.jit(solver_off.step)(solver_off.init(params), params)
-        err_off = np.asarray(state_off.p) - scene.rho0 * 9.81 * (top - x[:, 1])
-        assert np.max(np.abs(err_off)) > 0.5 * scene.rho0 * 9.81 * dx, kw
 
 
 def test_still_water_around_a_curved_off_grid_body_stays_at_rest():
@@ -136,10 +131,3 @@ def test_still_water_around_a_curved_off_grid_body_stays_at_rest():
     assert abs(np.median(rel)) < 0.01 and np.percentile(np.abs(rel), 90) < 0.015
     for snap in hist.snapshots:
         assert np.all(fluid_clearance(scene.shapes, snap["x"]) > -1e-6)
-
-
-def test_the_old_wall_flux_velocity_is_what_destabilises_still_water_around_the_disc():
-    """The row's own velocity on every wall normal (Config.wall_flux_velocity = "row") pushes a
-    particle sliding along a convex wall forwards: the same still water goes unstable."""
-    scene, solver, state, hist, top = _still_water_around_a_disc(0.01, jisph.Config(wall_flux_velocity="row"))
-    assert hist.array("max_speed")[hist.array("t") > 0.5].max() > 0.3

@@ -231,7 +231,7 @@ def _masked(p):
 
 
 def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
-    """Config.multigrid_refresh: the grids' operators of one matrix reused for another (the particles
+    """PressureOptions.multigrid_refresh: the grids' operators of one matrix reused for another (the particles
     moved: every lattice particle jittered anew, and all of them 0.6 dx along x) give a symmetric
     positive definite preconditioner that still solves in about the iterations of a fresh one. They
     restrict by the cells they were assembled with (in the 5 mm dam break, restricting by the
@@ -284,7 +284,7 @@ def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
 
 
 def test_the_step_assembles_the_grid_operators_every_refresh_steps_and_keeps_them_between():
-    """Config.multigrid_refresh = 4 on a small dam break (the gate lifting): the state starts with the
+    """PressureOptions.multigrid_refresh = 4 on a small dam break (the gate lifting): the state starts with the
     placeholder; the operators are assembled at steps 0, 4 and 8, and at the step after one that
     wore them (more CG iterations than at assembly), from that step's particles (their cells); kept
     unchanged in between. The flow is that of assembling every step to within the solve's tolerance."""
@@ -294,7 +294,7 @@ def test_the_step_assembles_the_grid_operators_every_refresh_steps_and_keeps_the
     params = jisph.default_params(scene)
 
     def run(refresh, n=9):
-        solver = jisph.make_solver(scene, jisph.Config(multigrid_refresh=refresh), params)
+        solver = jisph.make_solver(scene, jisph.Config(ppe={"multigrid_refresh": refresh}), params)
         state = solver.init(params)
         assert bool(state.multigrid.is_empty())
         step = jax.jit(solver.step)

@@ -40,7 +40,7 @@ def test_float64_matches_float32():
     jax.config.update("jax_enable_x64", True)
     try:
         p64 = jisph.default_params(scene)
-        s64 = jisph.make_solver(scene, jisph.Config(dtype="float64", cg_tol=1e-10), p64)
+        s64 = jisph.make_solver(scene, jisph.Config(dtype="float64", ppe={"tol": 1e-10}), p64)
         st = s64.init(p64)
         assert st.x.dtype == jnp.float64
         out64, _ = jisph.simulate(s64, st, p64, 30, chunk=30, snapshot_every=0)
@@ -58,10 +58,16 @@ def test_bad_config_is_rejected_with_the_key_named():
         jisph.Config(boundary="neumann")
     with pytest.raises(ValueError, match="h_over_dx_max"):
         jisph.Config(h_over_dx_max=3.0)
-    with pytest.raises(ValueError, match="negative_pressure"):
-        jisph.Config(negative_pressure="cut")
-    with pytest.raises(ValueError, match="mvmrg_correction_gain"):
-        jisph.Config(mvmrg_correction_gain=0.0)
+    with pytest.raises(TypeError, match="negative_pressure removed"):  # a switch of an earlier version
+        jisph.Config(negative_pressure="keep")
+    with pytest.raises(TypeError, match="moved to config.boundary.correction_gain"):
+        jisph.Config(mvmrg_correction_gain=0.5)
+    with pytest.raises(ValueError, match="correction_gain"):
+        jisph.Config(boundary=jisph.boundary.MVMRG(correction_gain=0.0))
+    with pytest.raises(ValueError, match="no option 'sweeps'"):
+        jisph.Config(boundary={"name": "pseudo_neumann", "sweeps": 2})
+    with pytest.raises(ValueError, match="ppe.tol"):
+        jisph.Config(ppe={"tol": 0.0})
     scene = _small_tank()
     with pytest.raises(ValueError, match="sound_speed"):
         jisph.default_params(scene, sound_speed=0.0)
@@ -73,7 +79,7 @@ def test_bad_config_is_rejected_with_the_key_named():
 
 def test_unconverged_pressure_solve_is_reported():
     scene = _small_tank()
-    solver = jisph.make_solver(scene, jisph.Config(cg_maxiter=2))
+    solver = jisph.make_solver(scene, jisph.Config(ppe={"maxiter": 2}))
     params = jisph.default_params(scene)
     _, hist = jisph.simulate(solver, solver.init(params), params, 20, chunk=10, snapshot_every=0)
     assert any("CG relative residual" in w for w in hist.warnings)

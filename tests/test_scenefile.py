@@ -31,7 +31,7 @@ def test_lobovsky_example_file():
     assert spec.parameters["water_height"] == pytest.approx(0.3)
     assert spec.parameters["gate_speed"] == pytest.approx(4.53)
     assert spec.config.h_over_dx_max == pytest.approx(1.4)
-    assert spec.config.boundary == "mvmrg"
+    assert spec.config.boundary == jisph.boundary.MVMRG()
     # t* = t sqrt(g/H) = 7 at the end
     assert spec.end_time * math.sqrt(9.81 / 0.3) == pytest.approx(7.0, abs=2e-3)
     assert [s.name for s in spec.scene.sensors] == ["sensor1", "sensor2", "sensor3", "sensor4"]
@@ -66,14 +66,33 @@ def test_bare_scene_name_takes_the_builder_defaults():
 
 def test_overrides_change_the_scene_config_and_params():
     spec = load_scene_file(HYDRO, ["parameters.dx=0.02", "config.boundary=pseudo_neumann", "end_time=1",
-                                   "params.relaxation_time=inf", "config.cg_tol=1e-6"])
+                                   "params.relaxation_time=inf", "config.ppe.tol=1e-6"])
     assert spec.scene.dx == pytest.approx(0.02)
-    assert spec.config.boundary == "pseudo_neumann"  # a bare string
-    assert spec.config.cg_tol == pytest.approx(1e-6)
+    assert spec.config.boundary == jisph.boundary.PseudoNeumann()  # a bare string: the treatment's defaults
+    assert spec.config.ppe.tol == pytest.approx(1e-6)
     assert spec.params["marker_scale"] == pytest.approx(2.0)  # pseudo-Neumann's default mirror marker
     assert math.isinf(spec.params["relaxation_time"])
     assert isinstance(spec.end_time, float) and spec.end_time == 1.0  # TOML integer taken as a time
     assert "parameters.dx=0.02" in spec.effective_toml()
+
+
+def test_treatment_options_from_a_table_or_dotted_overrides(tmp_path):
+    spec = load_scene_file(HYDRO, ["end_time=1", "config.boundary.sweeps=2", "config.boundary.relaxation=0.5"])
+    assert spec.config.boundary == jisph.boundary.MVMRG(sweeps=2, relaxation=0.5)  # the file names "mvmrg"
+    f = _file(tmp_path, """
+        scene = "hydrostatic"
+        end_time = 0.1
+        [config.boundary]
+        name = "pseudo_neumann"
+        marker = "plain"
+        [config.walls]
+        velocity = "slip"
+        """)
+    spec = load_scene_file(f)
+    assert spec.config.boundary == jisph.boundary.PseudoNeumann(marker="plain")
+    assert spec.config.walls.velocity == "slip" and spec.params["marker_scale"] == pytest.approx(2.0)
+    again = load_scene_file(_file(tmp_path, spec.effective_toml(), "again.toml"))
+    assert again.config == spec.config
 
 
 def test_override_none_removes_the_gate():
@@ -165,7 +184,14 @@ ERRORS = [
     (["parameters.dx=fine"], "parameters.dx", "number"),  # a string where a number is needed
     (["parameters.dim=2.5"], "parameters.dim", "integer"),
     (["parameters.dim=4"], "parameters.dim", "2 or 3"),
-    (["config.cg_maxiter=true"], "config.cg_maxiter", "integer"),
+    (["config.ppe.maxiter=true"], "config.ppe.maxiter", "integer"),
+    (["config.ppe.tol=0"], "config.ppe.tol", "(0, 1)"),
+    (["config.ppe.tolerance=1e-6"], "config.ppe.tolerance", "maxiter"),  # not an option; the allowed listed
+    (["config.cg_tol=1e-6"], "config.cg_tol", "config.ppe.tol"),  # a key of an earlier version: where it went
+    (["config.ceiling_holds_surface=true"], "config.ceiling_holds_surface", "removed"),
+    (["config.boundary.sweeps=-1"], "config.boundary.sweeps", ">= 0"),
+    (["config.boundary.name=pseudo_neumann", "config.boundary.sweeps=2"], "config.boundary", "marker"),
+    (["config.walls.velocity=sticky"], "config.walls.velocity", "no_slip"),
     (["config.kernel=3"], "config.kernel", "string"),
     (["params.h_over_dx=high"], "params.h_over_dx", "number"),
     (["end_time=0"], "end_time", "> 0"),

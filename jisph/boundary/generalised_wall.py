@@ -1,0 +1,45 @@
+"""The generalised wall boundary condition (Adami, Hu & Adams 2012, J. Comput. Phys. 231:7057),
+the wall treatment of most SPH codes: each wall particle's pressure is extrapolated from the fluid
+around the wall particle itself, by a Shepard sum with the hydrostatic and wall-acceleration term,
+
+    p_w = sum_i W(x_w - x_i) V [p_i + rho0 (g - a_w).(x_w - x_i)] / sum_i W(x_w - x_i) V,
+
+no marker involved. Explicit in the pressure equation like pseudo-Neumann: p_w from the last step's
+pressure, and p_w^(i) = p_w + N_iw, the no-penetration term that makes the projection hold the
+fluid out of the wall. A wall particle whose kernel completeness is below ``dry_threshold`` reads 0.
+The markers still give the wall velocity (viscosity) and the wet flags of the free-surface test.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import jax.numpy as jnp
+
+from ..walls import Markers, marker_shepard
+from .base import SolveInputs, register
+from .pseudo_neumann import ExplicitWall
+
+
+@register
+@dataclass(frozen=True)
+class GeneralisedWall(ExplicitWall):
+    """dry_threshold: the least kernel completeness sum_i W V at a wall particle for it to take the
+    extrapolated value (Adami et al. extrapolate wherever a fluid particle is in the support; a small
+    floor keeps a wall particle seen by one distant fluid particle from taking its value alone)."""
+
+    dry_threshold: float = 0.01
+
+    name: ClassVar[str] = "generalised_wall"
+    default_marker_scale: ClassVar[float] = 1.0  # the markers serve the wall velocity only
+
+    def __post_init__(self):
+        if not 0.0 <= self.dry_threshold < 1.0:
+            raise ValueError(f"boundary.dry_threshold must be in [0, 1), got {self.dry_threshold}")
+
+    def wall_pressure(self, s: SolveInputs, p):
+        w = s.table.pairs.w * s.fluid_volume  # the kernel at the wall particle (0 outside the support)
+        compl = s.table.to_walls(w)
+        dry = compl <= self.dry_threshold
+        at_wall = Markers(w, compl, dry, jnp.where(dry, 1.0, compl))
+        return jnp.where(dry, 0.0, marker_shepard(at_wall, s.table, p, s.neumann.hydro_marker))

@@ -1,0 +1,60 @@
+"""What a scene's effects see during one step (``jisph.effects``)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import operators as ops
+from .walls import wall_velocity
+
+
+class StepContext:
+    """The step's pair tables and fields for the effects. Expensive quantities are computed on first
+    use only, so an effect that is not in the scene costs nothing (it is never traced).
+
+    Attributes: dtype, dx, dt, h, x, u (u^n), pf (fluid-row pairs, ``operators.Pairs``), L
+    (renormalisation), a_all (Laplacian coefficients), v_all (neighbour volumes), idx_fluid_only,
+    idx_wall_local, is_wall_j, surface, and the wall data (table, markers, wall_u, wall_n, walls:
+    ``jisph.walls.WallOptions``)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        self._cache = {}
+
+    def _cached(self, key, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    def wall_velocity(self):
+        """u_w from the markers (``jisph.walls.wall_velocity``: no-slip or slip, per WallOptions)."""
+
+        def f():
+            with jax.named_scope("wall_velocity"):
+                return wall_velocity(self.markers, self.table, self.u, self.wall_u, self.wall_n, self.walls)
+
+        return self._cached("wall_velocity", f)
+
+    def neighbour_velocity(self):
+        """u_j for every fluid-row pair: fluid velocity, or the wall velocity for wall neighbours."""
+        def f():
+            uf = ops.gather(self.u, self.idx_fluid_only)
+            uw = ops.gather(self.wall_velocity(), self.idx_wall_local)
+            return jnp.where(self.is_wall_j[..., None], uw, uf)
+
+        return self._cached("u_j", f)
+
+    def velocity_laplacian(self):
+        return self._cached("lap_u", lambda: ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
+
+    def velocity_gradient(self):
+        return self._cached("grad_u", lambda: ops.vector_gradient(self.pf, self.v_all, self.u, self.neighbour_velocity(), self.L))
+
+    def concentration_gradient(self):
+        return self.grad_c
+
+    def surface_normal(self):
+        return self.normal_fluid
+
+    def near_surface(self):
+        return self.near_surf
