@@ -24,11 +24,12 @@ from .pseudo_neumann import ExplicitWall
 @register
 @dataclass(frozen=True)
 class GeneralisedWall(ExplicitWall):
-    """dry_threshold: the least kernel completeness sum_i W V at a wall particle for it to take the
-    extrapolated value (Adami et al. extrapolate wherever a fluid particle is in the support; a small
-    floor keeps a wall particle seen by one distant fluid particle from taking its value alone)."""
+    """dry_threshold: a wall particle whose kernel completeness sum_i W V is at most this reads 0.
+    The default 0 extrapolates wherever a fluid particle is in the support, as Adami et al. do: the
+    second wall layer is seen only by fluid 2 dx and more away (completeness below 0.01 at h/dx 1.3),
+    and with a threshold of 0.01 it read 0 and the still tank's bottom read -0.8 %."""
 
-    dry_threshold: float = 0.01
+    dry_threshold: float = 0.0
 
     name: ClassVar[str] = "generalised_wall"
     default_marker_scale: ClassVar[float] = 1.0  # the markers serve the wall velocity only
