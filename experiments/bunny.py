@@ -98,7 +98,7 @@ def main():
         surf = w.x[sel] + (w.depth[sel])[:, None] * w.normal[sel]
         bunny_cmp = compare_hydrostatic(*bunny_pressure(last, sel, scene, w), surf, scene)
         # the value stored at the wall particles, against rho g depth at the surface point (the
-        # reading of sessions before 20: off by rho g (d n_y) where the surface is not vertical)
+        # reading before it was carried to the surface: off by rho g (d n_y) where the surface is not vertical)
         bunny_cmp_stored = compare_hydrostatic(*bunny_pressure(last, sel, scene), surf, scene)
         # (not the initial snapshot: its wall pressures are not computed yet)
         window = [s for s in run["snapshots"] if s["t"] >= last["t"] - a.average - 1e-9 and s["t"] > 0]

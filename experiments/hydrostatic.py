@@ -22,7 +22,16 @@ import numpy as np
 
 import jisph
 from jisph.geometry import body_clearance, inside_count
+from jisph.sensors import wall_surface_pressure
 
+# the wall treatments compared (a registered name, or a table with the treatment's options): the
+# seed paper's pseudo-Neumann with its plain marker value shows its Fig. 7-8 deficit
+TREATMENTS = {
+    "mvmrg": "mvmrg",
+    "pseudo_neumann": "pseudo_neumann",
+    "pseudo_neumann_plain": {"name": "pseudo_neumann", "marker": "plain"},
+    "generalised_wall": "generalised_wall",
+}
 CASES = {
     "2d": dict(dim=2),
     "2d_incompatible": dict(dim=2, offset=0.3),
@@ -59,6 +68,15 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     y_top = scene.info["surface_y"]
     ref = scene.rho0 * 9.81 * (y_top - x[:, 1])
     inside = [inside_count(body_clearance(scene.bodies, s["x"]))[0] for s in hist.snapshots]
+    # the floor's wall pressure (the seed paper's Fig. 7-8): first-layer floor particles of the middle
+    # half, their stored values carried to the surface point, against rho g H
+    w = solver.walls
+    floor_y = scene.info["floor_y"]
+    x0, width = floor_y, scene.info["width"]  # the tank's corner is at (offset dx, offset dx)
+    sel = ((w.depth <= dx) & (np.abs(w.normal[:, 1] - 1.0) < 1e-6) & (w.x[:, 1] < floor_y)
+           & (np.abs(w.x[:, 0] - (x0 + width / 2)) < width / 4))
+    p_floor = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0,
+                                    scene.gravity)
     return dict(
         scene=scene, state=state,
         n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), dt=solver.dt, steps=len(t), t_end=float(t[-1]),
@@ -67,6 +85,7 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
         bottom_err_top_centres=p_mean / (scene.rho0 * 9.81 * (H - 0.5 * dx)) - 1.0,
         depth_volume=scene.info["depth_volume"],
         bottom_err_volume_depth=p_mean / (scene.rho0 * 9.81 * scene.info["depth_volume"]) - 1.0,
+        floor_wall_err=float(np.mean(p_floor)) / rho_g_h - 1.0,
         rms_err=float(np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h),
         max_speed_last=float(hist.array("max_speed")[last].max()),
         speed_limit=0.01 * math.sqrt(9.81 * H),
@@ -104,7 +123,7 @@ def plot(case, results, out):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
-    ap.add_argument("--boundaries", nargs="*", default=["mvmrg", "pseudo_neumann"])
+    ap.add_argument("--boundaries", nargs="*", default=list(TREATMENTS), choices=list(TREATMENTS))
     ap.add_argument("--t-end", type=float, default=None, help="simulated time (s), >= 1 s to settle; default 1.2 (2-D), 1.0 (3-D)")
     ap.add_argument("--dx", type=float, default=0.01)
     ap.add_argument("--width", type=float, default=None, help="tank length along x (m); default 0.4 (2-D), 0.2 (3-D)")
@@ -126,14 +145,15 @@ def main(argv=None):
                 kw["breadth"] = a.breadth
             h_max = a.h_max or (1.4 if three else 1.6)
             t_end = a.t_end or (1.0 if three else 1.2)
-            r = run_case(kw, b, t_end, dx=a.dx, h_max=h_max, verbose=a.verbose)
+            r = run_case(kw, TREATMENTS[b], t_end, dx=a.dx, h_max=h_max, verbose=a.verbose)
             results[b] = r
             row = {k: v for k, v in r.items() if k not in ("scene", "state")}
             row.update(case=case, boundary=b)
             rows.append(row)
-            print(f"{case:16s} {b:15s} bottom {100 * r['bottom_err_physical']:+7.3f} % (vs top centres "
+            print(f"{case:16s} {b:20s} bottom {100 * r['bottom_err_physical']:+7.3f} % (vs top centres "
                   f"{100 * r['bottom_err_top_centres']:+7.3f} %, vs the depth of this water volume "
-                  f"{r['depth_volume']:.4f} m {100 * r['bottom_err_volume_depth']:+7.3f} %)  RMS {100 * r['rms_err']:6.3f} %  "
+                  f"{r['depth_volume']:.4f} m {100 * r['bottom_err_volume_depth']:+7.3f} %)  floor wall {100 * r['floor_wall_err']:+7.3f} %  "
+                  f"RMS {100 * r['rms_err']:6.3f} %  "
                   f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
                   f"{r['steps_per_s']:6.1f} steps/s  CG {r['mean_cg']:5.1f} it/step  "
                   f"N {r['n_fluid']}+{r['n_wall']}", flush=True)
@@ -141,11 +161,11 @@ def main(argv=None):
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(rows, f, indent=1)
     with open(os.path.join(a.out, "summary.md"), "w") as f:
-        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | bottom err (volume depth) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
-        f.write("|---|---|---|---|---|---|---|---|---|---|\n")
+        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | bottom err (volume depth) | floor wall err (H) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
+        f.write("|---|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
             f.write(f"| {r['case']} | {r['boundary']} | {100 * r['bottom_err_physical']:+.3f} % | "
-                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
+                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['floor_wall_err']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
                     f"{r['particles_inside_solid']} | {r['steps_per_s']:.1f} | {r['mean_cg']:.1f} |\n")
     print(f"wrote {a.out}/summary.md")
 

@@ -4,7 +4,7 @@
     python experiments/lobovsky.py --dx 0.01 --t-end 4  # quicker
     python experiments/lobovsky.py --fast               # twice the time step, one pressure solve per step
     python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15
-                                 # gate removed, SPS turbulence: sensor 2 in the band 55 % (docs/results.md)
+                                 # gate removed, SPS turbulence: sensor 2 in the band 52 % (docs/results.md)
     python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15 --realisations 4
                                  # the same, four realisations: each metric's mean, std and range
     python experiments/lobovsky.py --paper3d --dx 0.02  # seed paper §3.2: 3-D, H = 600 mm
@@ -22,11 +22,11 @@ OUT/realisation_k/ and writes each metric's mean, standard deviation and range t
 ``--first-realisation N`` numbers them from seed N, so that processes run side by side (or later)
 extend one ensemble: it is taken over every OUT/realisation_*/ with the same settings.
 
-Defaults (docs/results.md): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
+Defaults (the values tried: docs/history.md, Lobovský 2-D sensors): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
 docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), and particle
 shifting 0.1 (SHIFTING; ``--scene shifting=0.05`` for the scene's default); the scene's inelastic
-collision (``--scene inelastic=0`` turns it off). At dx = 5 mm: arrivals +0.068 / +0.074 t*, sensor
-2 in the band 24 % of the window, trace RMS 0.29 p* (0.54 before the inelastic collision).
+collision (``--scene inelastic=0`` turns it off). At dx = 5 mm: arrivals +0.059 / +0.082 t*, sensor
+2 in the band 25 % of the window, trace RMS 0.29 p* (0.54 before the inelastic collision).
 """
 from __future__ import annotations
 

@@ -221,7 +221,7 @@ def _coarse_factor(hierarchy: GridHierarchy, off, excess, reg=1e-5):
 
 def _coarse_solver(chol, s):
     """r -> A^-1 r on the coarsest grid (small) from its factor."""
-    def solve(r):  # (explicit inverses were no faster: docs/results.md, throughput)
+    def solve(r):  # (explicit inverses were no faster: docs/history.md, pressure solve and multigrid)
         return s * jax.scipy.linalg.cho_solve((chol, True), s * r)
 
     return solve

@@ -15,7 +15,7 @@ beyond the rows are walls: the build also lists the rows that have a wall neighb
 (``wall_rows``, ``wall_idx``), so that the step runs its wall-pair work over them only. Points outside
 the grid are clamped into its edge cells: still found, only less efficiently. This replaced jax-md's cell list
 (which built rows for every point, walls included): a forced rebuild took 46 ms (2-D dam break, 9.6k
-points) and 638 ms (3-D tank, 7.2k points) there, see docs/results.md.
+points) and 638 ms (3-D tank, 7.2k points) there, see docs/history.md, neighbour search and throughput.
 """
 from __future__ import annotations
 
@@ -179,7 +179,7 @@ def sort_by_cell(lin, n_cells: int):
     sort). Where cell and index fit in 32 bits together (static: e.g. 64k points in 64k cells), one
     unsigned key (cell << bits | index) is sorted; the keys are unique, so the order is the stable
     one: at 9.6k points 0.19-0.39 ms against 0.87-1.96 ms for ``argsort(stable=True)``, whose
-    comparator sorts the key and the index together (docs/results.md, throughput). Else that argsort."""
+    comparator sorts the key and the index together (docs/history.md, neighbour search and throughput). Else that argsort."""
     n = lin.shape[0]
     bits = max(1, int(n - 1).bit_length())
     if max(1, int(n_cells - 1).bit_length()) + bits > 32:
@@ -217,7 +217,7 @@ def select_kept(keep, capacity: int):
     no cumulative sum over the C S candidates and no scatter: XLA:CPU ran the cumsum over the 171
     candidates of a 2-D row as a padded reduce-window (5.3 ms at 14.7k rows) and the scatter into the
     rows took 5.3 ms more; the forced rebuild at 18k points went from 35 to 12-15 ms, the same lists
-    bit for bit (docs/results.md, throughput).
+    bit for bit (docs/history.md, neighbour search and throughput).
     """
     words, per_group = pack_words(keep)
     return select_words(words, capacity, per_group)

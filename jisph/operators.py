@@ -83,11 +83,6 @@ def pair_sum(weights, vectors):
     return jnp.einsum("nk,nk...->n...", weights, vectors)
 
 
-def kernel_sum(p: Pairs, vj):
-    """sum_j V_j W_ij (the kernel completeness; 1 inside a full support, excluding self)."""
-    return row_sum(p.w * vj)
-
-
 def density(p: Pairs, mass_j, self_mass, w0):
     """Summation density rho_i = m_i W(0) + sum_j m_j W_ij (kg/m^dim)."""
     return self_mass * w0 + row_sum(p.w * mass_j)
@@ -251,12 +246,6 @@ def concentration_gradient(p: Pairs, vj):
     return jnp.einsum("nk,nkd->nd", vj, p.gradw)
 
 
-def laplacian_coefficients(p: Pairs, mass_i, mass_j, rho_i, rho_j):
-    """a_ij = 4 m_j F_ij / (rho_i + rho_j) (symmetric when masses are equal), so that
-    -lap f_i = sum_j a_ij (f_i - f_j)."""
-    return jnp.where(p.mask, 4.0 * mass_j * p.f / (rho_i[:, None] + rho_j), 0.0)
-
-
 def laplacian(a, fi, fj):
     """lap f_i = sum_j a_ij (f_j - f_i) for scalar (n,) or vector (n, dim) fields."""
     if fi.ndim == 1:
@@ -293,7 +282,6 @@ __all__ = [
     "pairs",
     "row_sum",
     "pair_sum",
-    "kernel_sum",
     "density",
     "shepard",
     "divergence",
@@ -307,7 +295,6 @@ __all__ = [
     "gradient",
     "vector_gradient",
     "concentration_gradient",
-    "laplacian_coefficients",
     "laplacian",
     "mls_linear",
     "max_over_neighbors",

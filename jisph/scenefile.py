@@ -469,6 +469,91 @@ def _read(path_or_name):
     raise SceneFileError(s, "scene", "neither a scene file nor a scene name; scenes: " + ", ".join(SCENES))
 
 
+def _load_params(ck, prtab, config) -> dict:
+    """[params] as plain floats: marker_scale defaults to the treatment's."""
+    pfields = params_fields()
+    ck.keys(prtab, tuple(pfields), "params")
+    params = {}
+    for k, (tp, default) in pfields.items():
+        if k in prtab:
+            tp = (float | None) if k == "marker_scale" else float  # marker_scale "none": by boundary
+            v = ck.value(prtab[k], f"params.{k}", tp, allow_inf=(k in ("relaxation_time", "sound_speed")))
+        else:
+            v = default
+        params[k] = v
+    if params.get("marker_scale") is None:
+        params["marker_scale"] = config.boundary.default_marker_scale
+    lo, hi = 1.0, config.h_over_dx_max
+    if not lo <= params["h_over_dx"] <= hi:
+        raise ck.error("params.h_over_dx", f"{params['h_over_dx']} outside [{lo}, {hi}] (the upper end is "
+                                           "config.h_over_dx_max)")
+    for k in ("marker_scale", "relaxation_time", "sound_speed"):
+        if not params[k] > 0:
+            raise ck.error(f"params.{k}", f"must be > 0, got {params[k]}")
+    return params
+
+
+def _apply_effects(ck, scene, eff_args):
+    """The scene with the file's [effects] removed, added or re-parametrised (checked values)."""
+    dim = scene.dim
+    effs = list(scene.effects)
+    for ename, val in eff_args.items():
+        key = f"effects.{ename}"
+        idx = next((i for i, e in enumerate(effs) if e.name == ename), None)
+        if val is False:
+            if idx is not None:
+                effs.pop(idx)
+            continue
+        current = _effect_values(effs[idx]) if idx is not None else {}
+        if val is True:
+            if idx is None:
+                val = {}
+            else:
+                continue
+        if ename == "gravity" and "g" not in {**current, **val}:
+            current["g"] = (0.0, -9.81) + ((0.0,) if dim == 3 else ())
+        merged = {**current, **val}
+        if "g" in merged and len(merged["g"]) != dim:
+            raise ck.error(f"{key}.g", f"expected {dim} numbers (the scene is {dim}-D), got {list(merged['g'])}")
+        try:
+            new = fx.EFFECTS[ename](**merged)
+        except (ValueError, TypeError) as e:
+            raise ck.error(key, str(e)) from None
+        if idx is None:
+            effs.append(new)
+        else:
+            effs[idx] = new
+    return dataclasses.replace(scene, effects=tuple(effs))
+
+
+def _load_sensors(ck, sens_data, dim):
+    """[[sensors]] as Sensors (structure checked before the build, dimension here)."""
+    sensors = []
+    seen = set()
+    for i, s in enumerate(sens_data):
+        key = f"sensors[{i}]"
+        for req in ("name", "position", "normal"):
+            if req not in s:
+                raise ck.error(f"{key}.{req}", "required (a sensor needs name, position, normal; face optional)")
+        sname = ck.value(s["name"], f"{key}.name", str)
+        if sname in seen:
+            raise ck.error(f"{key}.name", f"duplicate sensor name {sname!r}")
+        seen.add(sname)
+        pos = ck.value(s["position"], f"{key}.position", None, (0.0,))
+        nrm = ck.value(s["normal"], f"{key}.normal", None, (0.0,))
+        for k, v in (("position", pos), ("normal", nrm)):
+            if len(v) != dim:
+                raise ck.error(f"{key}.{k}", f"expected {dim} numbers (the scene is {dim}-D), got {list(v)}")
+        norm = math.sqrt(sum(c * c for c in nrm))
+        if not norm > 0:
+            raise ck.error(f"{key}.normal", "must not be zero (the unit normal into the fluid)")
+        face = ck.value(s.get("face", 0.0), f"{key}.face", float)
+        if face < 0:
+            raise ck.error(f"{key}.face", f"must be >= 0 (m), got {face}")
+        sensors.append(Sensor(sname, tuple(pos), tuple(c / norm for c in nrm), face))
+    return tuple(sensors)
+
+
 def load_scene_file(path_or_name, overrides=()) -> RunSpec:
     """Read, override and check a scene file (or a bare scene name); build the scene (numpy only)."""
     overrides = tuple(overrides)
@@ -509,27 +594,7 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
     # config
     config = _load_config(ck, ck.table(data, "config"))
 
-    # params
-    pfields = params_fields()
-    prtab = ck.table(data, "params")
-    ck.keys(prtab, tuple(pfields), "params")
-    params = {}
-    for k, (tp, default) in pfields.items():
-        if k in prtab:
-            tp = (float | None) if k == "marker_scale" else float  # marker_scale "none": by boundary
-            v = ck.value(prtab[k], f"params.{k}", tp, allow_inf=(k in ("relaxation_time", "sound_speed")))
-        else:
-            v = default
-        params[k] = v
-    if params.get("marker_scale") is None:
-        params["marker_scale"] = config.boundary.default_marker_scale
-    lo, hi = 1.0, config.h_over_dx_max
-    if not lo <= params["h_over_dx"] <= hi:
-        raise ck.error("params.h_over_dx", f"{params['h_over_dx']} outside [{lo}, {hi}] (the upper end is "
-                                           "config.h_over_dx_max)")
-    for k in ("marker_scale", "relaxation_time", "sound_speed"):
-        if not params[k] > 0:
-            raise ck.error(f"params.{k}", f"must be > 0, got {params[k]}")
+    params = _load_params(ck, ck.table(data, "params"), config)
 
     # effects: checked before the (numpy) scene build
     etab = ck.table(data, "effects")
@@ -561,60 +626,10 @@ def load_scene_file(path_or_name, overrides=()) -> RunSpec:
         raise ck.error("parameters", str(e)) from None
     dim = scene.dim
 
-    effs = list(scene.effects)
-    for ename, val in eff_args.items():
-        key = f"effects.{ename}"
-        idx = next((i for i, e in enumerate(effs) if e.name == ename), None)
-        if val is False:
-            if idx is not None:
-                effs.pop(idx)
-            continue
-        current = _effect_values(effs[idx]) if idx is not None else {}
-        if val is True:
-            if idx is None:
-                val = {}
-            else:
-                continue
-        if ename == "gravity" and "g" not in {**current, **val}:
-            current["g"] = (0.0, -9.81) + ((0.0,) if dim == 3 else ())
-        merged = {**current, **val}
-        if "g" in merged and len(merged["g"]) != dim:
-            raise ck.error(f"{key}.g", f"expected {dim} numbers (the scene is {dim}-D), got {list(merged['g'])}")
-        try:
-            new = fx.EFFECTS[ename](**merged)
-        except (ValueError, TypeError) as e:
-            raise ck.error(key, str(e)) from None
-        if idx is None:
-            effs.append(new)
-        else:
-            effs[idx] = new
-    scene = dataclasses.replace(scene, effects=tuple(effs))
+    scene = _apply_effects(ck, scene, eff_args)
 
     if sens_data is not None:
-        sensors = []
-        seen = set()
-        for i, s in enumerate(sens_data):
-            key = f"sensors[{i}]"
-            for req in ("name", "position", "normal"):
-                if req not in s:
-                    raise ck.error(f"{key}.{req}", "required (a sensor needs name, position, normal; face optional)")
-            sname = ck.value(s["name"], f"{key}.name", str)
-            if sname in seen:
-                raise ck.error(f"{key}.name", f"duplicate sensor name {sname!r}")
-            seen.add(sname)
-            pos = ck.value(s["position"], f"{key}.position", None, (0.0,))
-            nrm = ck.value(s["normal"], f"{key}.normal", None, (0.0,))
-            for k, v in (("position", pos), ("normal", nrm)):
-                if len(v) != dim:
-                    raise ck.error(f"{key}.{k}", f"expected {dim} numbers (the scene is {dim}-D), got {list(v)}")
-            norm = math.sqrt(sum(c * c for c in nrm))
-            if not norm > 0:
-                raise ck.error(f"{key}.normal", "must not be zero (the unit normal into the fluid)")
-            face = ck.value(s.get("face", 0.0), f"{key}.face", float)
-            if face < 0:
-                raise ck.error(f"{key}.face", f"must be >= 0 (m), got {face}")
-            sensors.append(Sensor(sname, tuple(pos), tuple(c / norm for c in nrm), face))
-        scene = dataclasses.replace(scene, sensors=tuple(sensors))
+        scene = dataclasses.replace(scene, sensors=_load_sensors(ck, sens_data, dim))
 
     return RunSpec(scene=scene, config=config, params=params, end_time=end_time, output_interval=output_interval,
                    sensor_interval=sensor_interval, speed_limit=speed_limit, scene_name=name, parameters=resolved, data=data, source=source,

@@ -139,7 +139,7 @@ def lobovsky_dam_break(
     (x 0.15 m in 3-D), reservoir 0.6 m long filled to ``water_height``, a gate at x = 0.6 m lifted at
     ``gate_speed`` (m/s; t = 0 at its first motion; None removes it at t = 0), sensors 1-4 on the
     downstream wall at 3, 15, 30, 80 mm above the bed (centreline, 4.2 mm face). ``turbulence``: the
-    Smagorinsky constant of the SPS eddy viscosity (0: none; docs/results.md). ``lid``: the tank
+    Smagorinsky constant of the SPS eddy viscosity (0: none; the constants tried: docs/history.md, Lobovský 2-D sensors). ``lid``: the tank
     closed at its top, 0.6 m (the run-up of the H = 600 mm case climbs over an open tank's wall)."""
     if dx <= 0 or water_height <= 0:
         raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")

@@ -52,7 +52,7 @@ def test_each_treatment_holds_the_still_tank_at_its_documented_error(name):
     rho_g_h = scene.rho0 * 9.81 * scene.info["depth"]
     bottom = float(np.mean(hist.array("sensors")[late, 0])) / rho_g_h - 1.0
     w, dx = solver.walls, scene.dx
-    floor = (w.depth < 0.75 * dx) & (w.normal[:, 1] > 0.999) & (np.abs(w.x[:, 0] - 0.1) < 0.05)
+    floor = (w.depth <= dx) & (w.normal[:, 1] > 0.999) & (np.abs(w.x[:, 0] - 0.1) < 0.05)
     p_floor = wall_surface_pressure(np.asarray(state.p_wall)[floor], w.depth[floor], w.normal[floor], scene.rho0,
                                     scene.gravity)
     wall = float(np.mean(p_floor)) / rho_g_h - 1.0

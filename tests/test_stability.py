@@ -68,10 +68,10 @@ def test_a_10_mm_tank_with_h_1_dx_stays_still_at_its_waterline():
     assert float(speed[t >= 0.8 * t[-1]].max()) < 1e-3
 
 
-def test_a_3d_still_tank_does_not_drift_with_the_default_wall_flux_velocity():
+def test_a_3d_still_tank_does_not_drift_with_the_row_velocity_in_the_wall_flux_at_flat_walls():
     """The 3-D tank (dx 40 mm, 125 particles) for 4 s: the largest speed over the last second stays
     below 3e-3 m/s (measured 1.1e-3, flat from 0.5 s). With the marker velocity in N_iw on the flat
-    walls too (``wall_flux_velocity="marker"``, the default of session 18) it grew from 2.3e-3 at
+    walls too (a rule tried and removed: docs/method.md, "Choices tried and removed") it grew from 2.3e-3 at
     0.5-1 s to 1.6e-2 m/s, and the 10 s tank at dx 20 mm to 0.52 m/s."""
     scene = jisph.scenes.hydrostatic_tank(dim=3, dx=0.04, width=0.2, breadth=0.2)
     params = jisph.default_params(scene)
