@@ -75,6 +75,9 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     x0, width = floor_y, scene.info["width"]  # the tank's corner is at (offset dx, offset dx)
     sel = ((w.depth <= dx) & (np.abs(w.normal[:, 1] - 1.0) < 1e-6) & (w.x[:, 1] < floor_y)
            & (np.abs(w.x[:, 0] - (x0 + width / 2)) < width / 4))
+    if scene.dim == 3:  # and the middle half along z
+        breadth = scene.domain[1][2] - scene.domain[0][2]
+        sel &= np.abs(w.x[:, 2] - (scene.domain[0][2] + breadth / 2)) < breadth / 4
     p_floor = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0,
                                     scene.gravity)
     return dict(

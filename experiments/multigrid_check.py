@@ -5,7 +5,7 @@
     python experiments/multigrid_check.py --dim 3 --sizes 2000 8000 32000 100000
     python experiments/multigrid_check.py --variants --sizes 8000 128000   # cycle / theta / sweeps choices
 
-The matrix is built like the step's PPE (jisph/step.py): fluid particles on a jittered lattice (+-0.1 dx)
+The matrix is built like the step's PPE (jisph.ppe.assemble): fluid particles on a jittered lattice (+-0.1 dx)
 filling a water column (width : height (: depth) = 2 : 1 (: 1)) at the bottom left of a Lobovsky-sized
 box (2.7 x 3 times the column, so most grid cells are empty, as in the dam break), Wendland C2,
 h = 1.3 dx, cutoff (= cell) 2.8 dx, a_ij = 2 V F_ij, the top lattice row Dirichlet, walls as under
@@ -90,7 +90,7 @@ def column_counts(n, dim):
 
 
 def make_matvec(idx, a, diag, interior):
-    """The PPE operator exactly as jisph/step.py builds it."""
+    """The PPE operator exactly as jisph.ppe.assemble builds it."""
     interior_j = ops.gather(interior, idx)
 
     def matvec(p):

@@ -161,6 +161,9 @@ class Config:
         new = dataclasses.replace(self, **top)
         for head, opts in nested.items():
             obj = getattr(new, head)
+            if head == "boundary" and "name" in opts:  # a treatment by name, with options of its own
+                new = dataclasses.replace(new, boundary=opts)
+                continue
             names = [f.name for f in dataclasses.fields(obj)]
             for o in opts:
                 if o not in names:

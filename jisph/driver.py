@@ -231,7 +231,7 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         nbrs_overflow=np.asarray(state.nbrs.overflow), nbrs_wall_rows=np.asarray(state.nbrs.wall_rows),
         nbrs_wall_idx=np.asarray(state.nbrs.wall_idx),
     )
-    if state.multigrid is not None:  # the multigrid operators kept between assemblies (Config.multigrid_refresh)
+    if state.multigrid is not None:  # the multigrid operators kept between assemblies (config.ppe.multigrid_refresh)
         for i, leaf in enumerate(jax.tree_util.tree_leaves(state.multigrid)):
             arrays[f"multigrid_{i}"] = np.asarray(leaf)
     for k in hist.diagnostics:

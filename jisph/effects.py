@@ -5,7 +5,7 @@ positions after the step (``shift``), or both. Its continuous parameters (``defa
 ``Params.effects[effect.name]``, so they are traced and differentiable. The step traces only the
 effects the scene names: a scene without viscosity compiles no viscosity sum.
 
-Each hook receives a ``StepContext`` (see ``jisph.step``), which exposes the pair tables and computes
+Each hook receives a ``StepContext`` (``jisph.context``), which exposes the pair tables and computes
 things like the wall velocity lazily, only if some effect asks for them.
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ def gravity(g=(0.0, -9.81)) -> Effect:
 
 def laminar_viscosity(nu: float = 1e-6) -> Effect:
     """nu lap u (Morris et al. 1997 form), kinematic viscosity nu in m^2/s; walls take the marker
-    velocity (slip or no-slip, ``Config.wall_velocity``)."""
+    velocity (slip or no-slip, ``config.walls.velocity``)."""
 
     def accelerate(ctx, prm):
         return prm["nu"] * ctx.velocity_laplacian()

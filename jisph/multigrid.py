@@ -22,7 +22,7 @@ a CG preconditioner.
     z = precond(r)
 
 The grids' part can be assembled once and reused over the next steps (the step does this,
-``Config.multigrid_refresh``): ``kept = grid_operators(hierarchy, x, idx, a, diag, interior)``, then
+``config.ppe.multigrid_refresh``): ``kept = grid_operators(hierarchy, x, idx, a, diag, interior)``, then
 ``multigrid_preconditioner(..., operators=kept)`` with a later step's particle matrix.
 """
 from __future__ import annotations

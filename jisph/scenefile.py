@@ -184,9 +184,21 @@ def config_fields() -> dict:
 
 
 def _dataclass_fields(cls) -> dict:
-    hints = typing.get_type_hints(cls)
-    return {f.name: (hints.get(f.name), f.default if f.default is not dataclasses.MISSING else f.default_factory())
-            for f in dataclasses.fields(cls)}
+    """field -> (annotation or None, default or inspect.Parameter.empty)."""
+    try:
+        hints = typing.get_type_hints(cls)
+    except Exception:  # unresolvable annotations: fall back to the defaults' types
+        hints = {}
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            d = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            d = f.default_factory()
+        else:
+            d = inspect.Parameter.empty
+        out[f.name] = (hints.get(f.name), d)
+    return out
 
 
 def config_table(config: Config) -> dict:

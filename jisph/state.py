@@ -64,7 +64,7 @@ class State:
     step: jnp.ndarray
     nbrs: Any
     surface: jnp.ndarray = None  # fluid particles flagged free surface in the last step
-    multigrid: Any = None  # the multigrid's grid operators (jisph.multigrid.GridOperators; Config.multigrid_refresh)
+    multigrid: Any = None  # the multigrid's grid operators (jisph.multigrid.GridOperators; config.ppe.multigrid_refresh)
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)
@@ -84,4 +84,4 @@ class Diagnostics:
     overflow: jnp.ndarray  # neighbour-list capacity exceeded
     finite: jnp.ndarray  # all fluid values finite
     sensors: Any  # sensor pressures (Pa) or None
-    multigrid_assembled: jnp.ndarray = None  # the multigrid's grid operators were assembled this step (Config.multigrid_refresh)
+    multigrid_assembled: jnp.ndarray = None  # the multigrid's grid operators were assembled this step (config.ppe.multigrid_refresh)

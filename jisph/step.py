@@ -1,37 +1,23 @@
 """The stabilized ISPH projection step (Asai et al. 2012), built from a scene and a static config.
 
-``solver = make_solver(scene, config)`` settles every static choice (kernel, boundary treatment,
-effects, wall particles, time step) and returns ``solver.init(params) -> State`` (outside jit: it
-allocates the neighbour list) and ``solver.step(state, params) -> (state, Diagnostics)``, a pure
-function to be jitted or scanned. The step reads like METHOD.md:
+``solver = make_solver(scene, config)`` settles every static choice (kernel, wall treatment, effects,
+wall particles, time step) and returns ``solver.init(params) -> State`` (outside jit: it allocates
+the neighbour list) and ``solver.step(state, params) -> (state, Diagnostics)``, a pure function to
+be jitted or scanned. ``isph_step`` is one call per stage, in the order of docs/method.md:
 
-1. wall kinematics and markers; neighbour update (rebuilt only when something moved skin/2);
-2. density, free-surface detection (density ratio AND div r);
-3. predictor u* = u + dt * (sum of the scene's effect accelerations);
-4. pressure Poisson equation, source (rho0/dt) div u* + alpha rho0 (1 - rho/rho_lattice) / dt^2 with
-   alpha = (dt / tau)^2, plus (p - p^n) / (c dt)^2 for a finite sound speed c (``Params.sound_speed``),
-   solved by CG (multigrid or Jacobi preconditioner) with warm start; walls by ``mvmrg`` or
-   ``pseudo_neumann`` (below);
-5. corrector u = u* - dt grad p / rho0 with the renormalised gradient;
-6. positions x += dt (u_old + u_new) / 2, then the effects' position corrections (particle shifting).
-
-Walls (see docs/method.md). For a fluid particle i and a wall particle w the wall pressure seen by i is
-a per-pair value p_w^(i). Let H_iw = rho0 (g - a_w).(x_w - x_i) (hydrostatic offset) and
-N_iw = (rho0/dt) ((u^n_i - U_w).n_w) (n_w.(x_w - x_i)) (no-penetration, the wall flux of u*; at a
-receding wall only its approaching part).
-
-* ``mvmrg``: p_w^(i) = p_i + H_iw + N_iw + c_iw. With c = 0 this is the per-pair elimination of the
-  Neumann condition dp/dn = rho0 (g - a).n: p_w cancels from the matrix, which stays the symmetric
-  fluid-fluid operator (CG). The deferred correction c_iw = P_w - p_i - H_iw, P_w the marker value on
-  the surface (X_w + s d_w n_w, s = marker_scale), comes from ``mvmrg_sweeps`` re-solves within the
-  step (or, ``mvmrg_lagged``, from the last step's pressure); the fixed point is the fully coupled
-  marker system.
-* ``pseudo_neumann``: p_w^(i) = P_w + N_iw with P_w from the mirror marker of the *previous* pressure:
-  the wall values are known (Dirichlet) in the PPE.
-
-P_w is the hydrostatically corrected Shepard value sum_k S_k(X'_w) [p_k + rho0 (g - a_w).(X_w - x_k)]
-(or plain Shepard, ``Config.marker_interpolation``); a dry marker (completeness < dry_threshold) has
-P_w = 0 (and c = 0 under mvmrg).
+1. wall kinematics and markers; neighbour update (rebuilt only when something moved skin/2)
+   (``walls``, ``neighbors``);
+2. density and the free surface (``surface``);
+3. predictor u* = u + dt * (sum of the scene's effect accelerations) (``projection``);
+4. the pressure Poisson equation, source (rho0/dt) div u* + alpha rho0 (1 - rho/rho_lattice) / dt^2
+   with alpha = (dt / tau)^2, plus (p - p^n) / (c dt)^2 for a finite sound speed c, solved by CG
+   (multigrid or Jacobi preconditioner) with warm start (``ppe``); the walls enter through the wall
+   treatment (``jisph.boundary``: ``mvmrg``, ``pseudo_neumann``, ``generalised_wall``, or any
+   registered one), which yields the pressure and each wall pair's wall pressure p_w^(i) from the
+   Neumann data H_iw (hydrostatic offset) and N_iw (no-penetration) of ``walls.neumann_data``;
+5. corrector u = u* - dt grad p / rho0 with the renormalised gradient (``projection``);
+6. positions x += dt (u_old + u_new) / 2, then the effects' position corrections (particle
+   shifting), then the wall guard (``wall_guard``).
 """
 from __future__ import annotations
 
@@ -42,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import multigrid, ppe, projection, surface as fs, walls as wl
-from .operators import row_sum as ops_row_sum
+from . import operators as ops
 from .boundary import SolveInputs, get_boundary
 from .checks import check_dtype, check_h_over_dx, check_thin_solids, step_size
 from .config import Config, H_OVER_DX_RANGE
@@ -234,7 +220,7 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     stage("wall_pairs")  # the Neumann data of every wall pair
     nd = wl.neumann_data(table, mk, kin, s.geom, u, uw, aw, surf.surface, surf.ratio_wet, s.rho0, s.g, s.g_mag, s.dt)
     stage("predictor")  # 3. u* from the effects
-    ctx = StepContext(dtype=s.dtype, dx=s.dx, dt=s.dt, h=h, u=u, x=x, pf=fp.pairs, L=coef.L, a_all=coef.a_all,
+    ctx = StepContext(config=cfg, dtype=s.dtype, dx=s.dx, dt=s.dt, h=h, u=u, x=x, pf=fp.pairs, L=coef.L, a_all=coef.a_all,
                       v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal,
                       walls=cfg.walls, idx_fluid_only=fp.idx_fluid_only, idx_wall_local=fp.idx_wall_local,
                       is_wall_j=fp.is_wall_j, normal_fluid=surf.normal, near_surf=surf.near, grad_c=surf.grad_c,
@@ -242,7 +228,7 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     u_star = projection.predictor(s.accelerate, ctx, prm.effects, u, s.dt)
     stage("ppe")  # 4. the pressure Poisson equation
     src = ppe.source(fp, u_star, surf.ratio, s.rho0, s.dt, prm.relaxation_time)
-    system = ppe.assemble(fp, surf, coef.a_all, coef.a_f, table.to_rows(ops_row_sum(coef.a_w)), treatment.wall_diagonal,
+    system = ppe.assemble(fp, surf, coef.a_all, coef.a_f, table.to_rows(ops.row_sum(coef.a_w)), treatment.wall_diagonal,
                           src, state.p, s.g, s.rho0, s.dx, s.dt, prm.sound_speed)
     stage("multigrid_setup")
     precond = ppe.preconditioner(cfg.ppe, s.grids, x, fp.idx_fluid_only, system, state)

@@ -58,8 +58,12 @@ def test_each_treatment_holds_the_still_tank_at_its_documented_error(name):
     wall = float(np.mean(p_floor)) / rho_g_h - 1.0
     lo, hi = FLOOR_WALL[name]
     assert lo < wall < hi and abs(bottom) < 0.005, f"{name}: floor wall {100 * wall:+.2f} %, bottom {100 * bottom:+.2f} %"
+    x, p = np.asarray(state.x), np.asarray(state.p)
+    ref = scene.rho0 * 9.81 * (scene.info["surface_y"] - x[:, 1])
+    assert np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h < 0.01  # every particle
     assert hist.array("max_speed")[late].max() < 0.05  # m/s, against sqrt(2 g H) = 2 m/s
-    assert np.all(fluid_clearance(scene.shapes, np.asarray(state.x)) > -1e-6)
+    assert np.all(fluid_clearance(scene.shapes, x) > -1e-6) and len(x) == scene.n_fluid
+    assert np.all(hist.array("cg_residual") < 1e-3)
 
 
 @pytest.mark.parametrize("name", sorted(BOUNDARIES))

@@ -1,8 +1,9 @@
 """Golden results that pin the step's behaviour across restructuring: final State and stacked
-Diagnostics of short runs, and float64 gradients wrt h/dx and marker distance, compared bit for bit
-with what the step computed before it was split into units (tests/golden/*.npz, recorded on the CPU
-by ``python tests/test_golden.py --record``; re-record only for a change meant to alter the physics,
-and say why in the commit).
+Diagnostics of short runs compared bit for bit with what the step computed before it was split into
+units (tests/golden/*.npz, recorded on the CPU at bf03a87 by ``python tests/test_golden.py --record``;
+re-record only for a change meant to alter the physics, and say why in the commit). The float64
+gradients wrt h/dx and marker distance are pinned the same way in tests/test_gradients.py
+(golden/gradient_still_tank_*.npz, recorded at bf03a87 with that test's loss).
 
 These are regression pins, not physics checks: the physics is asserted against theory, experiment
 and finite differences elsewhere (test_hydrostatic, test_dam_break, test_gradients, ...).
@@ -59,27 +60,6 @@ def run_case(name):
     return out
 
 
-GRADIENT_CASES = ("mvmrg", "pseudo_neumann")
-
-
-def gradient_case(boundary):
-    """d/d(h/dx) and d/d(marker_scale) of a float64 loss over 10 steps of a stirred 2-D tank."""
-    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2, offset=0.3)
-    cfg = _config(dict(boundary=boundary), dtype="float64", ppe={"tol": 1e-12, "maxiter": 3000})
-    p0 = jisph.default_params(scene, boundary=boundary)
-    solver = jisph.make_solver(scene, cfg, p0)
-    st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
-    st0 = st0.replace(u=st0.u + 0.05 * jnp.sin(10.0 * st0.x[:, ::-1]))
-    scale = (scene.rho0 * 9.81 * 0.1) ** 2
-
-    def loss(h, m):
-        s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h, marker_scale=m), 10)
-        return jnp.mean(d.sensors**2) / scale + jnp.mean(s.p**2) / scale
-
-    val, (gh, gm) = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(jnp.asarray(1.3), p0.marker_scale)
-    return {"loss": np.asarray(val), "d_h_over_dx": np.asarray(gh), "d_marker_scale": np.asarray(gm)}
-
-
 def _compare(name, got):
     ref = np.load(os.path.join(GOLDEN, f"{name}.npz"))
     assert sorted(ref.files) == sorted(got), f"{name}: fields {sorted(ref.files)} against {sorted(got)}"
@@ -96,28 +76,11 @@ def test_short_runs_are_unchanged(name):
     _compare(name, run_case(name))
 
 
-@pytest.fixture
-def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
-
-
-@pytest.mark.parametrize("boundary", GRADIENT_CASES)
-def test_float64_gradients_are_unchanged(boundary, x64):
-    _compare(f"gradient_{boundary}", gradient_case(boundary))
-
-
 def record():
     os.makedirs(GOLDEN, exist_ok=True)
     for name in CASES:
         np.savez(os.path.join(GOLDEN, f"{name}.npz"), **run_case(name))
         print("recorded", name)
-    jax.config.update("jax_enable_x64", True)
-    for b in GRADIENT_CASES:
-        g = gradient_case(b)
-        np.savez(os.path.join(GOLDEN, f"gradient_{b}.npz"), **g)
-        print("recorded gradient", b, {k: float(v) for k, v in g.items()})
 
 
 if __name__ == "__main__":

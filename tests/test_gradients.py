@@ -1,5 +1,7 @@
 """Gradients through a rollout (float64) against central finite differences: d(loss)/d(h/dx) and
 d(loss)/d(marker distance), for a still tank and for the first steps of a dam break (moving gate)."""
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,9 +17,9 @@ def x64():
     jax.config.update("jax_enable_x64", False)
 
 
-def _loss_fn(scene, n_steps, chunk=None, kick=0.0):
-    cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000})
-    p0 = jisph.default_params(scene)
+def _loss_fn(scene, n_steps, chunk=None, kick=0.0, boundary="mvmrg"):
+    cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000}, boundary=boundary)
+    p0 = jisph.default_params(scene, boundary=boundary)
     solver = jisph.make_solver(scene, cfg, p0)
     st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
     # a velocity field, so the window is not trivially at rest
@@ -33,25 +35,48 @@ def _loss_fn(scene, n_steps, chunk=None, kick=0.0):
     return jax.jit(loss)
 
 
-def _check(loss, h=1.3, m=1.0, eps=1e-4, rtol=1e-4):
+def _check(loss, h=1.3, m=1.0, eps=1e-4, rtol=1e-4, marker=True):
     h, m = jnp.asarray(h), jnp.asarray(m)
     gh, gm = jax.jit(jax.grad(loss, argnums=(0, 1)))(h, m)
     fdh = (loss(h + eps, m) - loss(h - eps, m)) / (2 * eps)
-    fdm = (loss(h, m + eps) - loss(h, m - eps)) / (2 * eps)
-    assert abs(float(fdh)) > 1e-8 and abs(float(fdm)) > 1e-8  # the loss depends on both
+    assert abs(float(fdh)) > 1e-8  # the loss depends on h
     np.testing.assert_allclose(float(gh), float(fdh), rtol=rtol)
-    np.testing.assert_allclose(float(gm), float(fdm), rtol=rtol)
+    if marker:
+        fdm = (loss(h, m + eps) - loss(h, m - eps)) / (2 * eps)
+        assert abs(float(fdm)) > 1e-8  # and on the marker distance
+        np.testing.assert_allclose(float(gm), float(fdm), rtol=rtol)
     return float(gh), float(gm)
 
 
-def test_gradient_of_a_still_tank_window_matches_finite_differences(x64):
+@pytest.mark.parametrize("boundary", ["mvmrg", "pseudo_neumann", "generalised_wall"])
+def test_gradient_of_a_still_tank_window_matches_finite_differences(x64, boundary):
+    """Every treatment; the generalised wall's pressure has no marker (the marker distance moves only
+    the wall velocity of the viscosity, a derivative near round-off), so its h/dx derivative alone."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
-    _check(_loss_fn(scene, 20, kick=0.05))
+    m = jisph.boundary.get_boundary(boundary).default_marker_scale
+    gh, gm = _check(_loss_fn(scene, 20, kick=0.05, boundary=boundary), m=m, marker=boundary != "generalised_wall")
+    golden = os.path.join(os.path.dirname(__file__), "golden", f"gradient_still_tank_{boundary}.npz")
+    if os.path.isfile(golden):  # and, bit for bit, what the step computed before it was split into units
+        ref = np.load(golden)  # (recorded at bf03a87 with this loss; see tests/test_golden.py)
+        assert (gh, gm) == (float(ref["d_h_over_dx"]), float(ref["d_marker_scale"])), (gh, gm)
 
 
-def test_gradient_of_a_dam_break_window_with_moving_gate_matches_finite_differences(x64):
-    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.04, water_height=0.3)
-    _check(_loss_fn(scene, 20))
+DAM_BREAK = dict(dim=2, dx=0.04, water_height=0.3)
+
+
+@pytest.fixture(scope="module")
+def dam_break_gradient():
+    """The float64 gradient of the dam-break window (moving gate), checked against central finite
+    differences; (d/d h_over_dx, d/d marker_scale)."""
+    jax.config.update("jax_enable_x64", True)
+    try:
+        return _check(_loss_fn(jisph.scenes.lobovsky_dam_break(**DAM_BREAK), 20))
+    finally:
+        jax.config.update("jax_enable_x64", False)
+
+
+def test_gradient_of_a_dam_break_window_with_moving_gate_matches_finite_differences(dam_break_gradient):
+    assert all(np.isfinite(dam_break_gradient))
 
 
 def test_checkpointed_chunks_give_the_same_loss_and_gradient(x64):
@@ -65,25 +90,21 @@ def test_checkpointed_chunks_give_the_same_loss_and_gradient(x64):
         jisph.rollout(lambda s, p: (s, None), None, None, 10, chunk=3)
 
 
-def test_float32_gradient_is_finite_and_agrees_with_float64():
+def test_float32_gradient_is_finite_and_agrees_with_float64(dam_break_gradient):
     """In float32 a floor of 1e-30 on the marker completeness squared to 0 in the derivative, and every
-    gradient was NaN from the first step (dry markers: 0 / 0); calibration runs in float32."""
-    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.04, water_height=0.3)
-    grads = {}
-    for dtype in ("float32", "float64"):
-        jax.config.update("jax_enable_x64", dtype == "float64")
-        try:
-            p0 = jisph.default_params(scene)
-            solver = jisph.make_solver(scene, jisph.Config(dtype=dtype, ppe={"tol": 1e-6 if dtype == "float32" else 1e-12}), p0)
-            st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+    gradient was NaN from the first step (dry markers: 0 / 0); calibration runs in float32. The same
+    window as the float64 check (measured: within 0.8 % of it)."""
+    scene = jisph.scenes.lobovsky_dam_break(**DAM_BREAK)
+    p0 = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, jisph.Config(ppe={"tol": 1e-6, "maxiter": 3000}), p0)
+    st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+    scale = (scene.rho0 * 9.81 * 0.1) ** 2
 
-            def loss(h, m):
-                s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h, marker_scale=m), 3)
-                return jnp.mean(s.p ** 2) / (scene.rho0 * 9.81 * 0.3) ** 2
+    def loss(h, m):
+        s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h, marker_scale=m), 20)
+        return jnp.mean(d.sensors**2) / scale + jnp.mean(s.p**2) / scale
 
-            g = jax.jit(jax.grad(loss, argnums=(0, 1)))(jnp.asarray(1.3, dtype), jnp.asarray(1.0, dtype))
-            grads[dtype] = np.array([float(v) for v in g])
-        finally:
-            jax.config.update("jax_enable_x64", False)
-    assert np.all(np.isfinite(grads["float32"]))
-    np.testing.assert_allclose(grads["float32"], grads["float64"], rtol=2e-2)
+    g = jax.jit(jax.grad(loss, argnums=(0, 1)))(jnp.asarray(1.3, jnp.float32), jnp.asarray(1.0, jnp.float32))
+    g32 = np.array([float(v) for v in g])
+    assert np.all(np.isfinite(g32))
+    np.testing.assert_allclose(g32, np.array(dam_break_gradient), rtol=2e-2)

@@ -1,4 +1,5 @@
-"""A short 2-D still tank against rho g (H - y) (paper §3.1), at the thresholds of the issue."""
+"""Still water against rho g (H - y) (paper §3.1) in the cases that need more than the per-treatment
+tank of tests/test_boundary.py: MVMRG lagged off the grid, a disc off the grid."""
 import math
 
 import jax
@@ -8,42 +9,6 @@ import pytest
 import jisph
 from jisph.geometry import fluid_clearance
 from jisph.sensors import wall_surface_pressure
-
-
-@pytest.fixture(scope="module")
-def tank_run():
-    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.01, depth=0.2, width=0.4)
-    config = jisph.Config(boundary="mvmrg")
-    params = jisph.default_params(scene)
-    solver = jisph.make_solver(scene, config, params)
-    state = solver.init(params)
-    n = int(math.ceil(0.5 / solver.dt))
-    state, hist = jisph.simulate(solver, state, params, n, chunk=50)
-    return scene, solver, state, hist
-
-
-def test_bottom_pressure_and_profile(tank_run):
-    scene, solver, state, hist = tank_run
-    H = scene.info["depth"]
-    rho_g_h = scene.rho0 * 9.81 * H
-    t = hist.array("t")
-    last = t >= t[-1] - 0.2
-    bottom = hist.array("sensors")[last, 0].mean()
-    assert abs(bottom / rho_g_h - 1) < 0.02
-    x, p = np.asarray(state.x), np.asarray(state.p)
-    ref = scene.rho0 * 9.81 * (scene.info["surface_y"] - x[:, 1])
-    assert np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h < 0.03
-
-
-def test_at_rest_and_outside_the_walls(tank_run):
-    scene, solver, state, hist = tank_run
-    t = hist.array("t")
-    last = t >= t[-1] - 0.2
-    assert hist.array("max_speed")[last].max() < 0.01 * math.sqrt(9.81 * scene.info["depth"])
-    for snap in hist.snapshots:
-        assert np.all(fluid_clearance(scene.shapes, snap["x"]) > 0)
-    assert state.x.shape[0] == scene.n_fluid
-    assert np.all(hist.array("cg_residual") < 1e-3)
 
 
 def test_lagged_mvmrg_correction_holds_an_off_grid_tank():

@@ -54,6 +54,7 @@ def test_h_above_the_supported_range_is_rejected_naming_the_range():
         jisph.Config(h_over_dx_max=2.0)
 
 
+@pytest.mark.slow  # seconds of still water (experiments/stability.py has the suite)
 def test_a_10_mm_tank_with_h_1_dx_stays_still_at_its_waterline():
     """Still water (dx 10 mm, h/dx 1.0) for 2 s: the largest speed over the last 20 % stays below 1e-3
     m/s (measured 7.4e-6). The dry wall particles above the waterline must carry the hydrostatic
@@ -68,6 +69,7 @@ def test_a_10_mm_tank_with_h_1_dx_stays_still_at_its_waterline():
     assert float(speed[t >= 0.8 * t[-1]].max()) < 1e-3
 
 
+@pytest.mark.slow  # seconds of still water (experiments/stability.py has the suite)
 def test_a_3d_still_tank_does_not_drift_with_the_row_velocity_in_the_wall_flux_at_flat_walls():
     """The 3-D tank (dx 40 mm, 125 particles) for 4 s: the largest speed over the last second stays
     below 3e-3 m/s (measured 1.1e-3, flat from 0.5 s). With the marker velocity in N_iw on the flat

@@ -75,12 +75,22 @@ BOUNDARIES: dict[str, type] = {}
 
 
 def register(cls):
-    """Class decorator: add a treatment to ``BOUNDARIES`` under ``cls.name`` (a frozen dataclass)."""
-    if not (dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen):
-        raise TypeError(f"{cls.__name__}: a wall treatment must be a frozen dataclass (its options are static)")
+    """Class decorator: add a treatment to ``BOUNDARIES`` under ``cls.name``: a frozen dataclass whose
+    options all have defaults (a scene file may name it alone), with a ``name`` of its own."""
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen):
+        raise TypeError(f"{getattr(cls, '__name__', cls)}: a wall treatment must be a frozen dataclass (its options are static)")
     for attr in ("name", "default_marker_scale", "wall_diagonal", "solve", "wall_pressure"):
         if not hasattr(cls, attr):
             raise TypeError(f"{cls.__name__}: a wall treatment needs '{attr}' (jisph.boundary.Boundary)")
+    if "name" not in cls.__dict__:
+        raise TypeError(f"{cls.__name__}: give the treatment a name of its own (it inherits {cls.name!r})")
+    held = BOUNDARIES.get(cls.name)
+    if held is not None and (held.__module__, held.__qualname__) != (cls.__module__, cls.__qualname__):
+        raise ValueError(f"{cls.__name__}: the name {cls.name!r} is taken by {held.__module__}.{held.__qualname__}")
+    try:
+        hash(cls())
+    except TypeError as e:
+        raise TypeError(f"{cls.__name__}: every option needs a default and a hashable value ({e})") from None
     BOUNDARIES[cls.name] = cls
     return cls
 
@@ -91,7 +101,7 @@ def get_boundary(spec) -> Boundary:
         spec = {"name": spec}
     if isinstance(spec, dict):
         spec = dict(spec)
-        name = spec.pop("name", None)
+        name = spec.pop("name", "mvmrg")  # a table without a name: options of the default treatment
         if name not in BOUNDARIES:
             raise ValueError(f"boundary = {name!r} is not one of {sorted(BOUNDARIES)}")
         cls = BOUNDARIES[name]
@@ -100,7 +110,7 @@ def get_boundary(spec) -> Boundary:
         if unknown:
             raise ValueError(f"boundary '{name}' has no option {unknown[0]!r}; its options are {fields}")
         return cls(**spec)
-    if isinstance(spec, Boundary) and getattr(spec, "name", None) in BOUNDARIES:
-        return spec
+    if not isinstance(spec, type) and type(spec) is BOUNDARIES.get(getattr(spec, "name", None)):
+        return spec  # an instance of a registered treatment (not the class, not an unregistered subclass)
     raise ValueError(f"boundary must be a registered treatment's name, a table with 'name', or a treatment "
                      f"(one of {sorted(BOUNDARIES)}), got {spec!r}")

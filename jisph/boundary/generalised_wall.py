@@ -6,8 +6,14 @@ around the wall particle itself, by a Shepard sum with the hydrostatic and wall-
 
 no marker involved. Explicit in the pressure equation like pseudo-Neumann: p_w from the last step's
 pressure, and p_w^(i) = p_w + N_iw, the no-penetration term that makes the projection hold the
-fluid out of the wall. A wall particle whose kernel completeness is below ``dry_threshold`` reads 0.
+fluid out of the wall. A wall particle whose kernel completeness is at most ``dry_threshold`` reads 0.
 The markers still give the wall velocity (viscosity) and the wet flags of the free-surface test.
+
+One departure from the formula, shared with the corrected marker of the other treatments: a fast
+free-surface row (spray, faster than sqrt(g dx) relative to the wall) enters with the normal part of
+its hydrostatic offset only, and a surface row under a ceiling with none (``NeumannData.hydro_marker``,
+docs/method.md step 4): a spray particle's pressure is the surface value, not a hydrostatic field to
+extrapolate along the wall.
 """
 from __future__ import annotations
 

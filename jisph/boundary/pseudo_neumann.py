@@ -5,11 +5,11 @@ known (Dirichlet) in the PPE, so the walls add their coefficients to the diagona
 the right-hand side (docs/method.md step 4).
 
 The seed paper's marker value is the plain Shepard sum of the fluid pressure at the marker plus the
-hydrostatic offset from marker to wall particle (``marker="plain"``): it reads low at the bottom of a
-still tank (the paper's Fig. 7-8 deficit), because the kernel sum around a marker near the wall
-samples mostly shallower fluid. The corrected sum (the default) adds each fluid particle's own
-hydrostatic offset to the wall particle and is exact for hydrostatics (experiments/hydrostatic.py
-shows both).
+hydrostatic offset from marker to wall particle (``marker="plain"``): it reads the wall pressure low
+(the paper's Fig. 7-8 deficit; the still tank's floor -1.4 % at dx 10 mm, -0.8 % in 3-D), because the
+kernel sum around a marker near the wall samples mostly shallower fluid, and the tank never settles.
+The corrected sum (the default) adds each fluid particle's own hydrostatic offset to the wall
+particle and is exact for hydrostatics (-0.07 %; experiments/hydrostatic.py runs both).
 """
 from __future__ import annotations
 
