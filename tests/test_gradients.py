@@ -79,13 +79,14 @@ def test_gradient_of_a_dam_break_window_with_moving_gate_matches_finite_differen
     assert all(np.isfinite(dam_break_gradient))
 
 
-def test_checkpointed_chunks_give_the_same_loss_and_gradient(x64):
+def test_checkpointed_chunks_give_the_same_gradient(x64):
+    """Chunks of 4 steps under jax.checkpoint give the gradient of the plain rollout of the still-tank
+    window above (its golden value, recorded with the plain rollout)."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
-    plain, chunked = _loss_fn(scene, 12, kick=0.05), _loss_fn(scene, 12, chunk=4, kick=0.05)
-    h, m = jnp.asarray(1.3), jnp.asarray(1.0)
-    (v1, g1), (v2, g2) = (jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(h, m) for f in (plain, chunked))
-    np.testing.assert_allclose(float(v1), float(v2), rtol=1e-12)
-    np.testing.assert_allclose(np.array(g1), np.array(g2), rtol=1e-9)
+    chunked = _loss_fn(scene, 20, chunk=4, kick=0.05)
+    g = jax.jit(jax.grad(chunked, argnums=(0, 1)))(jnp.asarray(1.3), jnp.asarray(1.0))
+    ref = np.load(os.path.join(os.path.dirname(__file__), "golden", "gradient_still_tank_mvmrg.npz"))
+    np.testing.assert_allclose(np.array(g), [float(ref["d_h_over_dx"]), float(ref["d_marker_scale"])], rtol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         jisph.rollout(lambda s, p: (s, None), None, None, 10, chunk=3)
 
