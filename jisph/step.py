@@ -162,7 +162,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     # background cells of the multigrid preconditioner: a pair joins neighbouring cells only
     grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.ppe.preconditioner == "multigrid" else None
     offsets = jnp.asarray(fs.lattice_offsets(dim, fs.lattice_reach(kernel, config.h_over_dx_max)) * dx, dtype)
-    geom = wl.WallGeometry(scene, walls, dx, dtype, curved_guard=True)
+    geom = wl.WallGeometry(scene, walls, dx, dtype)
     check_sensors(scene)
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     setup = Setup(config, dim, dx, rho0, dt, dtype, kernel, scene.n_fluid, len(walls.x), dx**dim,

@@ -45,7 +45,7 @@ class WallOptions:
 class WallGeometry:
     """The wall particles of a scene as arrays of ``dtype``, and the bodies' motions."""
 
-    def __init__(self, scene, walls, dx, dtype, curved_guard):
+    def __init__(self, scene, walls, dx, dtype):
         from .mesh import MeshSolid
 
         self.n = len(walls.x)
@@ -67,7 +67,7 @@ class WallGeometry:
         self.has_curved = bool(curved.any())
         self.curved = jnp.asarray(curved)
         # those at rest: their exact signed distance on a grid of dx/4, for the wall guard's second pass
-        resting = [i for i in curved_all if curved_guard and scene.bodies[i].motion is None]
+        resting = [i for i in curved_all if scene.bodies[i].motion is None]
         self.curved_grids = [distance_grid(scene.bodies[i].shape, dx / 4, dx) for i in resting]
         self.curved_resting = jnp.asarray(np.isin(walls.body, resting))
 
