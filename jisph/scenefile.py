@@ -151,12 +151,16 @@ class RunSpec:
 
 # ----------------------------------------------------------------------------------------------- introspection
 
+def _type_hints(obj) -> dict:
+    try:
+        return typing.get_type_hints(obj)
+    except Exception:  # unresolvable annotations: fall back to the defaults' types
+        return {}
+
+
 def builder_parameters(builder) -> dict:
     """name -> (annotation or None, default or inspect.Parameter.empty) of a builder's keyword arguments."""
-    try:
-        hints = typing.get_type_hints(builder)
-    except Exception:  # unresolvable annotations: fall back to the defaults' types
-        hints = {}
+    hints = _type_hints(builder)
     out = {}
     for name, p in inspect.signature(builder).parameters.items():
         if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
@@ -185,10 +189,7 @@ def config_fields() -> dict:
 
 def _dataclass_fields(cls) -> dict:
     """field -> (annotation or None, default or inspect.Parameter.empty)."""
-    try:
-        hints = typing.get_type_hints(cls)
-    except Exception:  # unresolvable annotations: fall back to the defaults' types
-        hints = {}
+    hints = _type_hints(cls)
     out = {}
     for f in dataclasses.fields(cls):
         if f.default is not dataclasses.MISSING:
