@@ -18,11 +18,13 @@ registered name (``boundary="pseudo_neumann"``).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from .boundary import MVMRG, get_boundary
+from .boundary.base import options_from_table
 from .ppe import PressureOptions
 from .surface import SurfaceOptions
 from .wall_guard import GuardOptions
@@ -110,11 +112,7 @@ class Config:
         for name, cls in OPTIONS.items():
             v = getattr(self, name)
             if isinstance(v, dict):
-                fields = [f.name for f in dataclasses.fields(cls)]
-                unknown = sorted(set(v) - set(fields))
-                if unknown:
-                    raise ValueError(f"Config.{name} has no option {unknown[0]!r}; its options are {fields}")
-                object.__setattr__(self, name, cls(**v))
+                object.__setattr__(self, name, options_from_table(cls, v, f"Config.{name}"))
             elif not isinstance(v, cls):
                 raise ValueError(f"Config.{name} must be a {cls.__name__} or a table of its options, got {v!r}")
 
@@ -164,11 +162,9 @@ class Config:
             if head == "boundary" and "name" in opts:  # a treatment by name, with options of its own
                 new = dataclasses.replace(new, boundary=opts)
                 continue
-            names = [f.name for f in dataclasses.fields(obj)]
-            for o in opts:
-                if o not in names:
-                    raise ValueError(f"Config.{head} ({type(obj).__name__}) has no option {o!r}; its options are {names}")
-            new = dataclasses.replace(new, **{head: dataclasses.replace(obj, **opts)})
+            current = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+            new = dataclasses.replace(new, **{head: options_from_table(
+                type(obj), {**current, **opts}, f"Config.{head} ({type(obj).__name__})")})
         return new
 
     def wall_layers(self) -> int:
@@ -188,7 +184,7 @@ def _init(self, *args, **kw):
 
 
 _init.__doc__ = _dataclass_init.__doc__
-_init.__signature__ = __import__("inspect").signature(_dataclass_init)
+_init.__signature__ = inspect.signature(_dataclass_init)
 Config.__init__ = _init
 
 

@@ -64,7 +64,7 @@ def source(fp, u_star, ratio, rho0, dt, relaxation_time):
     return (rho0 / dt) * div_star + alpha * rho0 * (1.0 - ratio) / dt**2
 
 
-def assemble(fp, surf, a_all, a_f, wall_aw_sum, wall_diagonal, src, p_prev, g, rho0, dx, dt, sound_speed) -> System:
+def assemble(fp, surf, a_all, a_f, aw_sum, wall_diagonal, src, p_prev, g, rho0, dx, dt, sound_speed) -> System:
     """The matrix and the fixed part of the right-hand side; ``wall_diagonal(aw_sum)`` is the wall
     treatment's part of the diagonal."""
     interior = ~surf.surface
@@ -72,7 +72,6 @@ def assemble(fp, surf, a_all, a_f, wall_aw_sum, wall_diagonal, src, p_prev, g, r
     surface_j = ops.gather(surf.surface, fp.idx_fluid_only) & fp.is_fluid_j
     p_surf_j = ops.gather(surf.p_surface, fp.idx_fluid_only)
     diag_f = ops.row_sum(a_f)
-    aw_sum = wall_aw_sum
     diag = diag_f + wall_diagonal(aw_sum)
     diag = diag + 1e-6 * (diag_f + aw_sum)  # a tiny shift (1e-6 of sum_j a_ij): no row is exactly singular
     # a Dirichlet row is diag p = diag p_surf; a row without neighbours gets the scale 1/dx^2 (a floor

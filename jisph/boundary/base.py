@@ -74,6 +74,15 @@ class Boundary(Protocol):
 BOUNDARIES: dict[str, type] = {}
 
 
+def options_from_table(cls, table: dict, label: str):
+    """``cls(**table)`` for an option dataclass, an unknown key named with the options there are."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(table) - set(names))
+    if unknown:
+        raise ValueError(f"{label} has no option {unknown[0]!r}; its options are {names}")
+    return cls(**table)
+
+
 def register(cls):
     """Class decorator: add a treatment to ``BOUNDARIES`` under ``cls.name``: a frozen dataclass whose
     options all have defaults (a scene file may name it alone), with a ``name`` of its own."""
@@ -104,12 +113,7 @@ def get_boundary(spec) -> Boundary:
         name = spec.pop("name", "mvmrg")  # a table without a name: options of the default treatment
         if name not in BOUNDARIES:
             raise ValueError(f"boundary = {name!r} is not one of {sorted(BOUNDARIES)}")
-        cls = BOUNDARIES[name]
-        fields = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(spec) - set(fields))
-        if unknown:
-            raise ValueError(f"boundary '{name}' has no option {unknown[0]!r}; its options are {fields}")
-        return cls(**spec)
+        return options_from_table(BOUNDARIES[name], spec, f"boundary '{name}'")
     if not isinstance(spec, type) and type(spec) is BOUNDARIES.get(getattr(spec, "name", None)):
         return spec  # an instance of a registered treatment (not the class, not an unregistered subclass)
     raise ValueError(f"boundary must be a registered treatment's name, a table with 'name', or a treatment "
