@@ -10,7 +10,8 @@ reads it and checking itself:
 - ``walls``: ``jisph.walls.WallOptions`` (slip / no-slip, dry markers);
 - ``surface``: ``jisph.surface.SurfaceOptions`` (the free-surface tests);
 - ``ppe``: ``jisph.ppe.PressureOptions`` (CG tolerance, preconditioner);
-- ``guard``: ``jisph.wall_guard.GuardOptions``.
+- ``guard``: ``jisph.wall_guard.GuardOptions``;
+- ``packing``: ``jisph.packing.PackingOptions`` (body-fitted initial particles).
 
 Each option may also be given as a table (``walls={"velocity": "slip"}``) and the treatment by its
 registered name (``boundary="pseudo_neumann"``).
@@ -25,6 +26,7 @@ from typing import Any
 
 from .boundary import MVMRG, get_boundary
 from .boundary.base import options_from_table
+from .packing import PackingOptions
 from .ppe import PressureOptions
 from .surface import SurfaceOptions
 from .wall_guard import GuardOptions
@@ -32,7 +34,8 @@ from .walls import WallOptions
 
 H_OVER_DX_RANGE = (1.0, 1.6)  # the h/dx that keep the 2-D still tank still for 10 s (experiments/stability.py; 2.0 drifts)
 CFL_LIMIT = 0.5  # the largest Courant number a given Config.dt may imply (Config.cfl is at most this too)
-OPTIONS = {"walls": WallOptions, "surface": SurfaceOptions, "ppe": PressureOptions, "guard": GuardOptions}
+OPTIONS = {"walls": WallOptions, "surface": SurfaceOptions, "ppe": PressureOptions, "guard": GuardOptions,
+           "packing": PackingOptions}
 
 # flat keys of earlier versions: where each went, or why it is gone (docs/method.md says what was
 # measured against each removed choice)
@@ -90,7 +93,7 @@ class Config:
         has singular values 1 and a flat free surface about 1/2, so the default 3 bounds only sparse
         rows (spray, a particle passing a solid's corner: unbounded, one falling past the 5 mm plate's
         corner with one fluid neighbour was kicked by (-3.4, -1.6) m/s in one step).
-    boundary, walls, surface, ppe, guard: the option objects (module docstring).
+    boundary, walls, surface, ppe, guard, packing: the option objects (module docstring).
     """
 
     kernel: str = "wendland_c2"
@@ -106,6 +109,7 @@ class Config:
     surface: SurfaceOptions = field(default_factory=SurfaceOptions)
     ppe: PressureOptions = field(default_factory=PressureOptions)
     guard: GuardOptions = field(default_factory=GuardOptions)
+    packing: PackingOptions = field(default_factory=PackingOptions)
 
     def __post_init__(self):
         object.__setattr__(self, "boundary", get_boundary(self.boundary))

@@ -241,6 +241,10 @@ class WallParticles(NamedTuple):
     normal: np.ndarray  # (n, dim)
     body: np.ndarray  # (n,) int
     volume: np.ndarray  # (n,) m^dim
+    # the volume split between the depth bands [k dx, (k + 1) dx] below the particle's surface plane,
+    # k = layer0 + 0, 1, 2 (``solid_volumes``); sums to ``volume``
+    layer_volume: np.ndarray | None = None  # (n, 3) m^dim
+    layer0: np.ndarray | None = None  # (n,) int
 
 
 def lattice(lo, hi, dx, origin=None):
@@ -277,9 +281,110 @@ def wall_particles(shapes: Sequence[Shape], dx: float, layers: int, lo, hi, grid
         best_n = np.where(take[:, None], n, best_n)
         best_b = np.where(take, b, best_b)
     keep = (best_b >= 0) & (-best_phi <= depth_max + 1e-9)
-    xw = pts[keep]
-    vol = solid_volumes(shapes, pts, phi_min, keep, dx)
-    return WallParticles(xw, -best_phi[keep], best_n[keep], best_b[keep].astype(np.int32), vol)
+    depth, normal = -best_phi[keep], best_n[keep]
+    vol, layers, layer0 = solid_volumes(shapes, pts, phi_min, keep, dx, depth, normal)
+    return WallParticles(pts[keep], depth, normal, best_b[keep].astype(np.int32), vol, layers, layer0)
+
+
+def _tangents(n):
+    """dim - 1 unit vectors orthogonal to each normal (n, dim)."""
+    if n.shape[1] == 2:
+        return [np.stack([-n[:, 1], n[:, 0]], -1)]
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = _unit(np.cross(n, a))
+    return [t1, np.cross(n, t1)]
+
+
+def on_faces(shapes: Sequence[Shape], walls: WallParticles, dx: float, probe: float = 0.1):
+    """The wall particles whose closest surface point lies on a face, not on a convex edge or corner
+    of the solid (there the closest point stays put when the particle moves ``probe * dx`` sideways)."""
+    x, depth, n = (np.asarray(a, float) for a in (walls.x, walls.depth, walls.normal))
+    s = x + depth[:, None] * n
+    face = np.ones(len(x), bool)
+    eps = probe * dx
+    for b, shape in enumerate(shapes):
+        sel = np.nonzero(walls.body == b)[0]
+        if len(sel) == 0:
+            continue
+        for t in _tangents(n[sel]):
+            moves = np.zeros(len(sel), bool)
+            for sign in (1.0, -1.0):  # either way: a particle at the border of an edge's region is on the face
+                q = x[sel] + sign * eps * t
+                phi, nq = shape.distance(q)
+                moves |= np.linalg.norm(q - phi[:, None] * nq - s[sel], axis=-1) > 0.5 * eps
+            face[sel] &= moves
+    return face
+
+
+def conforming_depths(depth, dx):
+    """(k + 1/2) dx for depths in (k dx, (k + 1) dx], k >= 0: the layers of a wall lattice whose
+    surface lies half a spacing above its first layer (the grid-conforming wall)."""
+    k = np.maximum(np.ceil(np.asarray(depth, float) / dx - 1e-6) - 1.0, 0.0)
+    return (k + 0.5) * dx
+
+
+def _corner_shifts(walls: WallParticles, face, dx):
+    """For the particles off the faces (at a convex edge or corner of the solid): the move that puts
+    each on the conforming layer of every face it lies behind, from the planes of the face particles
+    of its body within 2.5 dx (normals more than 10 degrees apart), least-norm (n,dim) (0 where fewer
+    than two faces were found)."""
+    from scipy.spatial import cKDTree
+
+    x, depth, n = (np.asarray(a, float) for a in (walls.x, walls.depth, walls.normal))
+    shifts = np.zeros_like(x)
+    corner = np.nonzero(~face)[0]
+    fid = np.nonzero(face)[0]
+    if len(corner) == 0 or len(fid) == 0:
+        return shifts, np.zeros(len(x), bool)
+    tree = cKDTree(x[fid])
+    done = np.zeros(len(x), bool)
+    surf = x + depth[:, None] * n
+    for i, near in zip(corner, tree.query_ball_point(x[corner], 3.5 * dx)):
+        planes = []
+        for j in fid[near]:
+            if walls.body[j] != walls.body[i]:
+                continue
+            d = float((surf[j] - x[i]) @ n[j])  # depth of particle i behind face j's plane
+            if d <= 0 or any(float(p[0] @ n[j]) > np.cos(np.radians(10)) for p in planes):
+                continue
+            planes.append((n[j], d))
+        if len(planes) < 2:
+            continue
+        N = np.stack([p[0] for p in planes[:x.shape[1]]])
+        delta = np.array([p[1] for p in planes[:x.shape[1]]])
+        delta = delta - conforming_depths(delta, dx)
+        shifts[i] = N.T @ np.linalg.solve(N @ N.T, delta)
+        done[i] = True
+    return shifts, done
+
+
+def wall_images(shapes: Sequence[Shape], walls: WallParticles, dx: float):
+    """Where the wall's kernel mass sits for the sums that set the fluid's spacing (density, div r,
+    the concentration gradient): (offsets (n, 3, dim) from each wall particle, volumes (n, 3)).
+
+
+    A wall grid off the surface leaves a gap of up to a spacing between its first layer and the
+    fluid. Each wall particle's solid is instead put on the layers a grid-conforming wall would have,
+    depths (k + 1/2) dx below the surface for the band [k dx, (k + 1) dx] (``solid_volumes``), along
+    its normal: a plane face at any offset or angle then reads as the conforming wall, and a grid-
+    conforming one is unchanged. A particle whose closest surface point is a convex edge or corner of
+    the solid (``on_faces`` False) has no one normal; it moves whole onto the conforming layer of each
+    face it lies behind (``_corner_shifts``), or stays where it is where fewer than two are near."""
+    depth, n = np.asarray(walls.depth, float), np.asarray(walls.normal, float)
+    m = len(depth)
+    offsets = np.zeros((m, 3, n.shape[1]))
+    volumes = np.zeros((m, 3))
+    volumes[:, 0] = walls.volume
+    if walls.layer_volume is None or m == 0:
+        return offsets, volumes
+    face = on_faces(shapes, walls, dx)
+    corner_shift, corner = _corner_shifts(walls, face, dx)
+    k = walls.layer0[:, None] + np.arange(3)[None]
+    shift = depth[:, None] - (k + 0.5) * dx
+    offsets[face] = shift[face][..., None] * n[face][:, None, :]
+    volumes[face] = walls.layer_volume[face]
+    offsets[corner, 0] = corner_shift[corner]
+    return offsets, volumes
 
 
 def thin_solid_spots(shapes: Sequence[Shape], walls: WallParticles, dx: float, needed: float, domain,
@@ -313,40 +418,69 @@ def _in_solid(shapes, pts):
     return inside
 
 
-def solid_volumes(shapes, pts, phi, keep, dx, sub=None):
+def solid_volumes(shapes, pts, phi, keep, dx, depth, normal, sub=None):
     """Volume of solid each wall particle stands for, so that kernel sums over wall particles see the
-    true surface, not the grid's staircase.
+    true surface, not the grid's staircase; and how that volume splits between the depth bands below
+    the particle's surface plane. Returns (volume (n,), layer volumes (n, 3), layer0 (n,)).
 
-    Each grid cell's solid fraction f is measured by sub^dim samples. A wall particle keeps the solid
+    Each grid cell's solid fraction f is measured by 2^sub samples (128 in 2-D, 256 in 3-D). A wall particle keeps the solid
     part of its own cell (f dx^dim: < dx^dim when the surface cuts its cell); the solid part of a cell
-    whose centre lies in the fluid goes to the nearest wall particle. On a plane the surface passes at
+    whose centre lies in the fluid goes to the nearest wall particles. On a plane the surface passes at
     depth d of the top layer: the top layer then stands for a slab of thickness d + dx/2 (0.5..1.5 dx),
-    exactly the solid between the surface and the next layer.
+    exactly the solid between the surface and the next layer. (Each sample of such a cell goes to its
+    own nearest wall particle.)
+
+    The layers: each solid sample's depth below the particle's surface plane (depth + (x_w - s) . n)
+    falls in a band [k dx, (k + 1) dx]; the cells tile the solid, so along a plane face every band
+    receives exactly dx of solid per unit area whatever the face's angle to the grid
+    (``wall_images`` puts a wall's kernel mass on those bands).
     """
+    from scipy.stats import qmc
+
     dim = pts.shape[1]
-    sub = sub or (10 if dim == 2 else 6)
     xw = pts[keep]
-    vol = np.full(len(xw), dx**dim)
+    n_w = len(xw)
+    # a scrambled Sobol net (fixed seed): a regular sub-grid's rows line up with a 45-degree slope and
+    # binned the solid by depth 2 % off; the net is stratified in every direction
+    offs = (qmc.Sobol(dim, scramble=True, seed=0).random_base2(sub or (7 if dim == 2 else 8)) - 0.5) * dx
+    dv = dx**dim / len(offs)
+    layer0 = np.maximum(np.ceil(depth / dx - 1e-6) - 2, 0).astype(np.int32)
+    layers = np.zeros((n_w, 3))
+
+    def deposit(w, samples, solid):
+        """Add the solid samples (m, S, dim) (mask (m, S)) to wall particles w's bands."""
+        dep = depth[w][:, None] + np.einsum("msd,md->ms", xw[w][:, None, :] - samples, normal[w])
+        k = np.clip(np.floor(dep / dx).astype(int) - layer0[w][:, None], 0, 2)
+        for j in range(3):
+            np.add.at(layers[:, j], w, np.sum(solid & (k == j), axis=1) * dv)
+
     near = np.abs(phi) < 0.5 * np.sqrt(dim) * dx + 1e-12  # cells the surface may cut
-    g = (np.arange(sub) + 0.5) / sub - 0.5
-    offs = np.stack([m.ravel() for m in np.meshgrid(*([g] * dim), indexing="ij")], -1) * dx
     cand = np.nonzero(near & (keep | (phi >= 0)))[0]
-    if len(cand) == 0:
-        return vol
-    samples = (pts[cand][:, None, :] + offs[None]).reshape(-1, dim)
-    frac = _in_solid(shapes, samples).reshape(len(cand), -1).mean(1)
     wall_index = -np.ones(len(pts), int)
-    wall_index[np.nonzero(keep)[0]] = np.arange(len(xw))
+    wall_index[np.nonzero(keep)[0]] = np.arange(n_w)
+    inside = np.zeros((len(cand), len(offs)), bool)
+    for start in range(0, len(cand), 4096):
+        c = cand[start:start + 4096]
+        inside[start:start + 4096] = _in_solid(shapes, (pts[c][:, None, :] + offs[None]).reshape(-1, dim)).reshape(len(c), -1)
+    cut = np.zeros(n_w, bool)
     own = wall_index[cand] >= 0
-    vol[wall_index[cand[own]]] = frac[own] * dx**dim
-    give = (~own) & (frac > 0)
-    donors = cand[give]
-    for start in range(0, len(donors), 512):
-        d = donors[start : start + 512]
-        dist = np.linalg.norm(pts[d][:, None, :] - xw[None], axis=-1)
-        nearest = np.argmin(dist, axis=1)
-        np.add.at(vol, nearest, frac[give][start : start + 512] * dx**dim)
-    return vol
+    cut[wall_index[cand[own]]] = True
+    full = np.nonzero(~cut)[0]  # cells wholly inside the solid
+    for start in range(0, len(full), 4096):
+        w = full[start:start + 4096]
+        deposit(w, xw[w][:, None, :] + offs[None], np.ones((len(w), len(offs)), bool))
+    w = wall_index[cand[own]]
+    deposit(w, xw[w][:, None, :] + offs[None], inside[own])
+    # the solid part of a cell whose centre lies in the fluid: each sample to its nearest wall
+    # particle (in a corner the cell's solid is L-shaped, and each arm belongs to its own face)
+    give = np.nonzero((~own) & inside.any(1))[0]
+    if len(give):
+        from scipy.spatial import cKDTree
+
+        samples = (pts[cand[give]][:, None, :] + offs[None]).reshape(-1, dim)[inside[give].reshape(-1)]
+        nearest = cKDTree(xw).query(samples)[1]
+        deposit(nearest, samples[:, None, :], np.ones((len(samples), 1), bool))
+    return layers.sum(1), layers, layer0
 
 
 def fluid_clearance(shapes: Sequence[Shape], points) -> np.ndarray:

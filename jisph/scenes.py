@@ -51,6 +51,7 @@ def hydrostatic_tank(
     breadth: float = 0.2,
     offset: float = 0.0,
     slope_deg: float | None = None,
+    sphere_radius: float | None = None,
     nu: float = 1e-6,
     shifting: float = 0.05,
     collision: float = 0.5,
@@ -61,7 +62,9 @@ def hydrostatic_tank(
 
     ``offset``: the whole tank is shifted by ``offset * dx`` off the wall particles' grid, so no wall
     surface lies half a spacing from a wall-particle layer (an "incompatible" surface). ``slope_deg``: the right wall leans outward at this angle from the
-    horizontal (2-D only; None = vertical). Sensor "bottom" at the middle of the floor.
+    horizontal (2-D only; None = vertical). ``sphere_radius`` (3-D): a fixed sphere (a trimesh
+    icosphere, 3 subdivisions, as a mesh solid) of this radius held at mid-depth over the middle of the
+    floor, wholly under water. Sensor "bottom" at the middle of the floor.
     """
     if dx <= 0 or depth <= 0 or width <= 0:
         raise ValueError(f"hydrostatic_tank: dx, depth and width must be positive (got {dx}, {depth}, {width})")
@@ -82,6 +85,19 @@ def hydrostatic_tank(
         shape = Tank(lo, hi, thickness=0.0)
         x_hi = width + o
     shapes = [shape]
+    if sphere_radius is not None:
+        if dim != 3:
+            raise ValueError("hydrostatic_tank: sphere_radius is supported in 3-D only")
+        if not 0 < sphere_radius < min(depth, width, breadth) / 2 - dx:
+            raise ValueError(f"hydrostatic_tank: sphere_radius must be in (0, {min(depth, width, breadth) / 2 - dx:g}) m "
+                             f"(under water and clear of the walls), got {sphere_radius}")
+        import trimesh
+
+        from .mesh import MeshSolid
+
+        ball = trimesh.creation.icosphere(subdivisions=3, radius=sphere_radius)
+        centre = np.array([o + width / 2, o + depth / 2, o + breadth / 2])
+        shapes.append(MeshSolid(np.asarray(ball.vertices, float) + centre, np.asarray(ball.faces, int), name="sphere"))
     f_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
     f_hi = np.array((x_hi, o + depth) + ((breadth + o,) if dim == 3 else ()))
     x = _fill(shapes, f_lo, f_hi, dx)
@@ -89,6 +105,8 @@ def hydrostatic_tank(
     p = rho0 * G * (y_top - x[:, 1])
     # the depth this much water has once it fills the tank (the lattice leaves gaps along a slope)
     vol = len(x) * dx**dim
+    if sphere_radius is not None:  # the water around the sphere (the icosphere's own volume)
+        vol += float(trimesh.Trimesh(ball.vertices, ball.faces).volume)
     if slope_deg is not None:
         a_, b_ = run / (2 * height), width
         depth_volume = (-b_ + math.sqrt(b_ * b_ + 4 * a_ * vol)) / (2 * a_)
@@ -107,13 +125,13 @@ def hydrostatic_tank(
         fluid_x=x,
         fluid_u=np.zeros_like(x),
         fluid_p=p,
-        bodies=(Body(shape, "tank"),),
+        bodies=(Body(shape, "tank"),) + tuple(Body(sh, "sphere") for sh in shapes[1:]),
         effects=tuple(effs),
         domain=(dom_lo, dom_hi),
         velocity_scale=math.sqrt(2 * G * depth),
         sensors=(Sensor("bottom", tuple(mid), tuple(nrm)),),
         info=dict(depth=depth, depth_volume=depth_volume, surface_y=y_top, floor_y=o, width=width, offset=offset,
-                  slope_deg=slope_deg, time_scale=math.sqrt(depth / G), pressure_scale=rho0 * G * depth),
+                  slope_deg=slope_deg, sphere_radius=sphere_radius, breadth=breadth if dim == 3 else None, time_scale=math.sqrt(depth / G), pressure_scale=rho0 * G * depth),
     )
 
 

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import multigrid, ppe, projection, surface as fs, walls as wl
+from . import multigrid, packing, ppe, projection, surface as fs, walls as wl
 from . import operators as ops
 from .boundary import SolveInputs, get_boundary
 from .checks import check_dtype, check_h_over_dx, check_thin_solids, step_size
@@ -54,6 +54,7 @@ class Solver(NamedTuple):
     reallocate: Callable  # reallocate(state, params) -> State with a fresh, larger neighbour list
     wall_state: Callable  # wall_state(t) -> (x_wall, U_wall, a_wall) (JAX arrays)
     grids: object = None  # the multigrid preconditioner's grids (jisph.multigrid.GridHierarchy; None: Jacobi)
+    packing: dict | None = None  # how the initial fill was packed (jisph.packing; None: not packed)
 
 
 def default_params(scene: Scene, h_over_dx=1.3, marker_scale=None, relaxation_time=0.01, boundary="mvmrg",
@@ -163,6 +164,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.ppe.preconditioner == "multigrid" else None
     offsets = jnp.asarray(fs.lattice_offsets(dim, fs.lattice_reach(kernel, config.h_over_dx_max)) * dx, dtype)
     geom = wl.WallGeometry(scene, walls, dx, dtype)
+    # body-fitted initial particles where the walls are off the grid (the scene's own fill otherwise)
+    scene, packed = packing.pack(scene, walls, kernel, h0, config.packing,
+                                  (np.asarray(geom.image_offset), np.asarray(geom.image_volume)))
     check_sensors(scene)
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     setup = Setup(config, dim, dx, rho0, dt, dtype, kernel, scene.n_fluid, len(walls.x), dx**dim,
@@ -192,7 +196,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
         pts, _ = setup.points(state.x, state.t, prm)
         return state.replace(nbrs=search.allocate(pts, extra_capacity=extra_capacity))
 
-    return Solver(scene, config, dt, walls, init, step, params, search, reallocate, geom.state, grids)
+    return Solver(scene, config, dt, walls, init, step, params, search, reallocate, geom.state, grids, packed)
 
 
 def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
@@ -213,7 +217,8 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     mk = wl.markers(table, xm, s.kernel, h, s.volume, s.dx, cfg.walls.dry_threshold)
     stage("surface")  # 2. density and the free surface
     kin = wl.pair_kinematics(table, mk, u, uw, s.geom.normal, s.g_mag, s.dx)
-    surf = fs.free_surface(fp, table, mk, kin, xw, s.geom.surface_offset, s.offsets, s.kernel, h, s.rho0 * s.volume,
+    images = wl.images(table, xw, s.geom, mk.dry, s.kernel, h)
+    surf = fs.free_surface(fp, table, mk, kin, images, xw, s.geom.surface_offset, s.offsets, s.kernel, h, s.rho0 * s.volume,
                            s.rho0, s.g_mag, s.dx, s.dim, cfg.surface)
     stage("renormalisation")
     coef = projection.coefficients(fp, table, cfg.max_gradient_gain)

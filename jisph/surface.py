@@ -62,21 +62,24 @@ class Surface(NamedTuple):
     p_surface: jnp.ndarray  # the Dirichlet value of each row
 
 
-def free_surface(fp, table, mk, kin, wall_x, surface_offset, offsets, kernel, h, mass, rho0, g_mag, dx, dim,
+def free_surface(fp, table, mk, kin, images, wall_x, surface_offset, offsets, kernel, h, mass, rho0, g_mag, dx, dim,
                  options: SurfaceOptions) -> Surface:
+    """``images`` (``walls.Images``): the wall pairs with the wall's solid on conforming layers, so that
+    the density, div r and the concentration gradient see the wall's surface where it is, not the
+    wall grid's layers (off the grid those leave a gap of up to a spacing)."""
     pf, dtype = fp.pairs, offsets.dtype
     w0 = kernel.w(jnp.zeros((), dtype), h)
     rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
-    rho = ops.density(pf, rho0 * fp.v_all, mass, w0)
-    ratio = rho / rho_lattice
     # Both surface tests see fluid and *wet* wall particles only: wall particles above the waterline
     # (dry markers) would fill a corner particle's support and hide the free surface (in a 3-D tank
     # corner div r read 2.47 against the 2.4 threshold; 2.16 without the dry walls), and a splash
     # touching only dry walls would be an interior row without fluid neighbours.
-    wet_j = ops.gather(~mk.dry, fp.idx_wall_local)
-    v_wet = jnp.where(fp.is_wall_j & ~wet_j, 0.0, fp.v_all)
-    ratio_wet = ops.density(pf, rho0 * v_wet, mass, w0) / rho_lattice
-    div_r = ops.position_divergence(pf, v_wet)
+    ip, v_img = images.pairs, images.volume
+    v_img_wet = jnp.where(images.wet, v_img, 0.0)
+    rho_f = ops.density(pf, rho0 * fp.v_fluid, mass, w0)
+    ratio = (rho_f + rho0 * table.to_rows(ops.row_sum(ip.w * v_img))) / rho_lattice
+    ratio_wet = (rho_f + rho0 * table.to_rows(ops.row_sum(ip.w * v_img_wet))) / rho_lattice
+    div_r = ops.position_divergence(pf, fp.v_fluid) + table.to_rows(ops.position_divergence(ip, v_img_wet))
     # a row with (almost) no fluid neighbours is a splash: Dirichlet, never an interior row (with only
     # wall neighbours its PPE row would be singular under mvmrg)
     n_fluid_nb = ops.row_sum((pf.mask & fp.is_fluid_j).astype(jnp.int32))
@@ -84,7 +87,8 @@ def free_surface(fp, table, mk, kin, wall_x, surface_offset, offsets, kernel, h,
     soft_surface = (ratio_wet < options.density_ratio) & (div_r < options.div_r_threshold(dim))
     # the free-surface normal from the concentration gradient over fluid AND wall particles: in a wall
     # corner the walls fill the support sideways and the normal stays vertical
-    grad_c = ops.concentration_gradient(pf, fp.v_all)
+    grad_c = (ops.concentration_gradient(pf, fp.v_fluid)
+              + table.to_rows(ops.concentration_gradient(ip, v_img)))
     normal = -grad_c / jnp.sqrt(jnp.sum(grad_c**2, -1, keepdims=True) + (1e-6 / dx) ** 2)
     gap = wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx)
     # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads compressed:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import operators as ops
-from .geometry import Sphere, distance_grid
+from .geometry import Sphere, distance_grid, wall_images
 
 WALL_VELOCITIES = ("slip", "no_slip")
 
@@ -57,6 +57,12 @@ class WallGeometry:
         self.surface_points = self.x0 + self.surface_offset  # at rest (moving bodies add their offset)
         self.body = jnp.asarray(walls.body)
         self.volume = jnp.asarray(walls.volume, dtype)
+        # each wall particle's solid on the layers a grid-conforming wall would have (three images,
+        # ``geometry.wall_images``): the kernel sums that set the fluid's spacing (density, div r, the
+        # concentration gradient) see the surface where it is
+        offset, volume = wall_images(scene.shapes, walls, dx)
+        self.image_offset = jnp.asarray(offset, dtype)  # (n, 3, dim)
+        self.image_volume = jnp.asarray(volume, dtype)  # (n, 3)
         self.dtype = dtype
         self.motions = [b.motion for b in scene.bodies]
         self.any_moving = any(m is not None for m in self.motions)
@@ -134,6 +140,27 @@ def wall_table(nbrs, x, points, n_fluid, n_wall, kernel, h, wall_volume) -> Wall
     pairs = ops.pairs(x_rows, points, nbrs.wall_idx, kernel, h, valid=real)
     volume = jnp.where(pairs.mask, ops.gather(wall_volume, idx), 0.0)
     return WallTable(rows, real, idx, x_rows, pairs, volume, n_fluid, n_wall)
+
+
+class Images(NamedTuple):
+    """The table's row-wall pairs with each wall particle's three images (``WallGeometry``) in its
+    slot's place: slot (i, 3 k + j) is image j of the wall in slot (i, k)."""
+
+    pairs: ops.Pairs  # (R, 3 Kw)
+    volume: jnp.ndarray  # (R, 3 Kw) the images' volumes (0 outside the support)
+    wet: jnp.ndarray  # (R, 3 Kw) the image's wall particle has a wet marker
+
+
+def images(table: WallTable, xw, geom: WallGeometry, dry, kernel, h) -> Images:
+    n_img = geom.image_offset.shape[1]
+    pts = (xw[:, None, :] + geom.image_offset).reshape(-1, xw.shape[-1])
+    real = jnp.repeat(table.real, n_img, axis=1)
+    idx = jnp.where(real, (table.idx[:, :, None] * n_img + jnp.arange(n_img)).reshape(table.idx.shape[0], -1),
+                    pts.shape[0])
+    pairs = ops.pairs(table.x_rows, pts, idx, kernel, h, valid=real)
+    volume = jnp.where(pairs.mask, ops.gather(geom.image_volume.reshape(-1), idx), 0.0)
+    wet = jnp.repeat(table.at_walls(~dry), n_img, axis=1)
+    return Images(pairs, volume, wet)
 
 
 class Markers(NamedTuple):

@@ -45,7 +45,8 @@ def test_wall_particles_depth_normal_and_volume_on_an_offset_floor():
     np.testing.assert_allclose(w.normal[mid], np.broadcast_to([0.0, 1.0], w.normal[mid].shape))
     top = mid & (w.depth < DX)
     # the top layer stands for the slab between the surface and the next layer: d + dx/2 = 1.3 dx
-    np.testing.assert_allclose(w.volume[top], 1.3 * DX * DX, rtol=1e-9)
+    # (to the 128-sample quadrature of the cut cells: 0.24 % here)
+    np.testing.assert_allclose(w.volume[top], 1.3 * DX * DX, rtol=5e-3)
     # no wall particle deeper than the layers asked for, none in the fluid
     assert w.depth.max() <= 3 * DX + 1e-12 and w.depth.min() > 0
 

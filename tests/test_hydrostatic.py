@@ -67,7 +67,9 @@ def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure
     # which that term is there to close (it moves the particles, the long run below)
     params = params.replace(relaxation_time=float("inf"))
     state, _ = jax.jit(solver.step)(solver.init(params), params)
-    x = np.asarray(scene.fluid_x)
+    # the fill the solver starts from (packed against the disc, its surface lowered by the gaps' water)
+    x = np.asarray(solver.scene.fluid_x)
+    top = top + (solver.packing or {}).get("surface_moved_dx", 0.0) * dx
     err = np.asarray(state.p) - scene.rho0 * 9.81 * (top - x[:, 1])
     assert np.max(np.abs(err)) < 0.03 * scene.rho0 * 9.81 * dx  # the plain tank: 0.02 rho0 g dx (CG tolerance)
     near = np.linalg.norm(x - np.array([0.25, 0.09]), axis=1) < 0.06 + 1.6 * dx
