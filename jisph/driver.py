@@ -209,6 +209,7 @@ def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, s
         max_cg_iterations=int(cg.max()) if cg.size else 0,
         reallocations=int(hist.reallocations),
         warnings=list(hist.warnings),
+        packing=solver.packing,  # how the initial fill was packed (jisph.packing; None: not packed)
     )
     meta.update(spec.resolved())
     if error is not None:

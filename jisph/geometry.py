@@ -358,6 +358,53 @@ def _corner_shifts(walls: WallParticles, face, dx):
     return shifts, done
 
 
+def _face_shifts(walls: WallParticles, face, dx, reach=3.5, spread=0.05):
+    """The move along its plane that puts a plane face's particles on the layers of its neighbouring
+    faces too: a conforming lattice lines every face of a box at (k + 1/2) dx from each of its
+    neighbours, while the wall grid off the surface lines them at some other fraction of dx, and at an
+    edge of the box that left the face's first row 0.3 dx too close to the neighbour's (3-D offset tank:
+    rho/rho_lat 1.04 at one edge, 0.93 at the other). One move for the whole face (faces: the face
+    particles grouped by body, normal and plane), from each neighbouring face whose particles lie
+    within ``reach`` dx: the median of (snapped - actual) distance to its plane, taken only where it is
+    the same for all (spread below ``spread`` dx: faces aligned with the grid; a slope beside a floor
+    gives none). (n, dim) moves, zero off the faces."""
+    from scipy.spatial import cKDTree
+
+    x, depth, n = (np.asarray(a, float) for a in (walls.x, walls.depth, walls.normal))
+    out = np.zeros_like(x)
+    fid = np.nonzero(face)[0]
+    if len(fid) == 0:
+        return out
+    surf = x + depth[:, None] * n
+    key = np.c_[walls.body[fid], np.round(n[fid], 3), np.round(np.sum(n[fid] * surf[fid], 1) / (1e-3 * dx))]
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.ravel()
+    members = [fid[group == g] for g in range(group.max() + 1)]
+    planes = [(n[m[0]], surf[m[0]]) for m in members]
+    trees = [cKDTree(x[m]) for m in members]
+    for g, m in enumerate(members):
+        if len(m) < 8:  # a curved surface: every particle its own plane
+            continue
+        n_p = planes[g][0]
+        move, used = np.zeros(x.shape[1]), []
+        for q, mq in enumerate(members):
+            n_q, s_q = planes[q]
+            if q == g or len(mq) < 8 or abs(n_q @ n_p) > 0.99 or any(abs(n_q @ u) > 0.99 for u in used):
+                continue
+            close = trees[q].query(x[m], distance_upper_bound=reach * dx)[0] < np.inf
+            if not close.any():
+                continue
+            e = (x[m][close] - s_q) @ n_q  # in front of the neighbour's plane
+            r = (np.maximum(np.round(e / dx - 0.5), 0.0) + 0.5) * dx - e
+            if np.ptp(r) > spread * dx:
+                continue
+            t = n_q - (n_q @ n_p) * n_p  # along the face's own plane
+            move += float(np.median(r)) * t / max(float(t @ n_q), 1e-12)
+            used.append(n_q)
+        out[m] = move
+    return out
+
+
 def wall_images(shapes: Sequence[Shape], walls: WallParticles, dx: float):
     """Where the wall's kernel mass sits for the sums that set the fluid's spacing (density, div r,
     the concentration gradient): (offsets (n, 3, dim) from each wall particle, volumes (n, 3)).
@@ -381,7 +428,7 @@ def wall_images(shapes: Sequence[Shape], walls: WallParticles, dx: float):
     corner_shift, corner = _corner_shifts(walls, face, dx)
     k = walls.layer0[:, None] + np.arange(3)[None]
     shift = depth[:, None] - (k + 0.5) * dx
-    offsets[face] = shift[face][..., None] * n[face][:, None, :]
+    offsets[face] = shift[face][..., None] * n[face][:, None, :] + _face_shifts(walls, face, dx)[face][:, None, :]
     volumes[face] = walls.layer_volume[face]
     offsets[corner, 0] = corner_shift[corner]
     return offsets, volumes
