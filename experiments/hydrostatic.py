@@ -1,13 +1,21 @@
-"""Hydrostatic tank (seed paper §3.1): pressure against depth for both wall treatments.
+"""Hydrostatic tank (seed paper §3.1): pressure against depth for every wall treatment, on and off
+the wall grid.
 
-    python experiments/hydrostatic.py            # all cases: 2-D, incompatible, sloped, 3-D
-    python experiments/hydrostatic.py --cases 2d --t-end 1.2
+    python experiments/hydrostatic.py            # every case below
+    python experiments/hydrostatic.py --cases 2d 2d_offset_0.3 --t-end 1.5
 
-For each case and boundary treatment it runs the still tank until it has settled, then prints the
-bottom measuring point (mean over the last 0.2 s) against rho g H (H the physical depth) and against
-rho g (H - dx/2) (the top particle centres), the pressure RMS error over all fluid particles, the
-largest speed over the last 0.2 s, whether any fluid particle is inside a solid (exact signed
-distance, every output), steps per second and mean CG iterations per step. Writes
+Cases: the grid-conforming tank; the 2-D tank 0.1, 0.3 and 0.5 dx off the wall grid; the 0.3-dx tank
+with its right wall sloped at 60 and 45 degrees; 3-D, on and 0.3 dx off the grid; 3-D with a fixed
+sphere (icosphere, r = 0.05 m) at mid-depth. For each case and treatment it runs the still tank until
+it has settled, then prints the bottom measuring point (mean over the last 0.2 s) against rho g H (H
+the physical depth), against rho g (H - dx/2) (the top particle centres) and against rho g H_v (H_v
+the depth this water volume has once it fills the tank: the physical depth of the settled water;
+the lattice fill leaves gaps along a slope), the floor's wall pressure, the pressure RMS error over
+all fluid particles against rho g (H_v - y), the largest speed over the last 0.2 s (limit 0.01
+sqrt(g H)), the bed layer's height above the floor (the lowest particles over the middle half, dx/2
+on a conforming wall), whether any fluid particle is inside a solid (exact signed distance, every
+output), how the fill was packed (jisph.packing), steps per second and CG iterations per step; with
+the sphere, its wall pressure against rho g (depth below the settled surface). Writes
 results/hydrostatic/{summary.md, summary.json, pressure_<case>.png}.
 """
 from __future__ import annotations
@@ -34,9 +42,14 @@ TREATMENTS = {
 }
 CASES = {
     "2d": dict(dim=2),
-    "2d_incompatible": dict(dim=2, offset=0.3),
-    "2d_sloped": dict(dim=2, offset=0.3, slope_deg=60.0),
+    "2d_offset_0.1": dict(dim=2, offset=0.1),
+    "2d_offset_0.3": dict(dim=2, offset=0.3),
+    "2d_offset_0.5": dict(dim=2, offset=0.5),
+    "2d_slope_60": dict(dim=2, offset=0.3, slope_deg=60.0),
+    "2d_slope_45": dict(dim=2, offset=0.3, slope_deg=45.0),
     "3d": dict(dim=3),
+    "3d_offset_0.3": dict(dim=3, offset=0.3),
+    "3d_sphere": dict(dim=3, offset=0.3, sphere_radius=0.05),
 }
 
 
@@ -59,29 +72,38 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk, progress=progress)
     wall = time.perf_counter() - t0
     H = scene.info["depth"]
+    H_v = scene.info["depth_volume"]
     rho_g_h = scene.rho0 * 9.81 * H
     t = hist.array("t")
     last = t >= t[-1] - 0.2
     bottom = hist.array("sensors")[:, 0]
     p_mean = float(bottom[last].mean())
     x, p = np.asarray(state.x), np.asarray(state.p)
-    y_top = scene.info["surface_y"]
-    ref = scene.rho0 * 9.81 * (y_top - x[:, 1])
+    floor_y = scene.info["floor_y"]
+    ref = scene.rho0 * 9.81 * (floor_y + H_v - x[:, 1])  # against the settled water's surface
     inside = [inside_count(body_clearance(scene.bodies, s["x"]))[0] for s in hist.snapshots]
     # the floor's wall pressure (the seed paper's Fig. 7-8): first-layer floor particles of the middle
     # half, their stored values carried to the surface point, against rho g H
     w = solver.walls
-    floor_y = scene.info["floor_y"]
     x0, width = floor_y, scene.info["width"]  # the tank's corner is at (offset dx, offset dx)
-    sel = ((w.depth <= dx) & (np.abs(w.normal[:, 1] - 1.0) < 1e-6) & (w.x[:, 1] < floor_y)
-           & (np.abs(w.x[:, 0] - (x0 + width / 2)) < width / 4))
+    middle = lambda pts: np.abs(pts[:, 0] - (x0 + width / 2)) < width / 4  # noqa: E731
     if scene.dim == 3:  # and the middle half along z
-        breadth = scene.domain[1][2] - scene.domain[0][2]
-        sel &= np.abs(w.x[:, 2] - (scene.domain[0][2] + breadth / 2)) < breadth / 4
+        breadth = scene.info["breadth"]
+        middle = lambda pts: ((np.abs(pts[:, 0] - (x0 + width / 2)) < width / 4)  # noqa: E731
+                              & (np.abs(pts[:, 2] - (x0 + breadth / 2)) < breadth / 4))
+    sel = (w.depth <= dx) & (np.abs(w.normal[:, 1] - 1.0) < 1e-6) & (w.x[:, 1] < floor_y) & middle(w.x) & (w.body == 0)
+    # the bed layer: the fluid particles of the middle half within a spacing of the floor
+    bed = middle(x) & (x[:, 1] - floor_y < dx)
     p_floor = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0,
                                     scene.gravity)
+    sphere = sphere_pressure(scene, solver, state, H_v) if scene.info.get("sphere_radius") else {}
+    pk = solver.packing or {}
     return dict(
-        scene=scene, state=state,
+        scene=scene, state=state, **sphere,
+        packed=bool(pk), packing_iterations=pk.get("iterations", 0), packing_s=pk.get("seconds", 0.0),
+        packing_gap_dx=(pk.get("gap_start_dx"), pk.get("gap_dx")),
+        packing_density_error=(pk.get("density_error_start"), pk.get("density_error")),
+        bed_height_dx=float(np.mean(x[bed, 1] - floor_y)) / dx if bed.any() else float("nan"),
         n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), dt=solver.dt, steps=len(t), t_end=float(t[-1]),
         bottom_mean_pa=p_mean,
         bottom_err_physical=p_mean / rho_g_h - 1.0,
@@ -89,14 +111,31 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
         depth_volume=scene.info["depth_volume"],
         bottom_err_volume_depth=p_mean / (scene.rho0 * 9.81 * scene.info["depth_volume"]) - 1.0,
         floor_wall_err=float(np.mean(p_floor)) / rho_g_h - 1.0,
+        floor_wall_err_volume_depth=float(np.mean(p_floor)) / (scene.rho0 * 9.81 * H_v) - 1.0,
         rms_err=float(np.sqrt(np.mean((p - ref) ** 2)) / rho_g_h),
         max_speed_last=float(hist.array("max_speed")[last].max()),
         speed_limit=0.01 * math.sqrt(9.81 * H),
+        rho_g_h_v=scene.rho0 * 9.81 * H_v,
         particles_inside_solid=max(inside),
         steps_per_s=len(t) / wall, wall_s=wall,
         mean_cg=float(hist.array("cg_iterations").mean()),
         max_cg_residual=float(hist.array("cg_residual").max()),
     )
+
+
+def sphere_pressure(scene, solver, state, depth_volume):
+    """The sphere's first-layer wall pressures carried to their surface points against rho g (depth
+    below the settled surface, floor + H_v), over the wet ones: median and 90th percentile of the
+    relative error's magnitude."""
+    w = solver.walls
+    sel = (w.body == 1) & (w.depth <= scene.dx)
+    pw = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0, scene.gravity)
+    surf = w.x[sel] + w.depth[sel, None] * w.normal[sel]
+    depth = scene.info["floor_y"] + depth_volume - surf[:, 1]
+    ok = pw != 0.0
+    rel = pw[ok] / (scene.rho0 * 9.81 * depth[ok]) - 1.0
+    return dict(sphere_n=int(ok.sum()), sphere_dry=int((~ok).sum()), sphere_median_err=float(np.median(rel)),
+                sphere_p90_abs_err=float(np.percentile(np.abs(rel), 90)))
 
 
 def plot(case, results, out):
@@ -109,14 +148,14 @@ def plot(case, results, out):
     for ax, (boundary, r) in zip(np.atleast_1d(axes), results.items()):
         sc, st = r["scene"], r["state"]
         x, p = np.asarray(st.x), np.asarray(st.p)
-        depth = sc.info["surface_y"] - x[:, 1]
+        depth = sc.info["floor_y"] + sc.info["depth_volume"] - x[:, 1]
         ax.plot(p / 1000, depth, ".", ms=2, alpha=0.5, label="particles")
-        d = np.linspace(0, sc.info["depth"], 10)
-        ax.plot(sc.rho0 * 9.81 * d / 1000, d, "k-", lw=1, label=r"$\rho g (H - y)$")
+        d = np.linspace(0, sc.info["depth_volume"], 10)
+        ax.plot(sc.rho0 * 9.81 * d / 1000, d, "k-", lw=1, label=r"$\rho g (H_v - y)$")
         ax.set_title(f"{case}: {boundary}\nbottom {100 * r['bottom_err_physical']:+.2f} %, RMS {100 * r['rms_err']:.2f} %")
         ax.set_xlabel("pressure (kPa)")
         ax.legend(loc="lower left")
-    np.atleast_1d(axes)[0].set_ylabel("depth H - y (m)")
+    np.atleast_1d(axes)[0].set_ylabel(r"depth below the settled surface $H_v - y$ (m)")
     np.atleast_1d(axes)[0].invert_yaxis()
     fig.tight_layout()
     fig.savefig(os.path.join(out, f"pressure_{case}.png"), dpi=110)
@@ -147,7 +186,7 @@ def main(argv=None):
             if three:
                 kw["breadth"] = a.breadth
             h_max = a.h_max or (1.4 if three else 1.6)
-            t_end = a.t_end or (1.0 if three else 1.2)
+            t_end = a.t_end or (1.0 if three else 1.5)
             r = run_case(kw, TREATMENTS[b], t_end, dx=a.dx, h_max=h_max, verbose=a.verbose)
             results[b] = r
             row = {k: v for k, v in r.items() if k not in ("scene", "state")}
@@ -156,20 +195,27 @@ def main(argv=None):
             print(f"{case:16s} {b:20s} bottom {100 * r['bottom_err_physical']:+7.3f} % (vs top centres "
                   f"{100 * r['bottom_err_top_centres']:+7.3f} %, vs the depth of this water volume "
                   f"{r['depth_volume']:.4f} m {100 * r['bottom_err_volume_depth']:+7.3f} %)  floor wall {100 * r['floor_wall_err']:+7.3f} %  "
-                  f"RMS {100 * r['rms_err']:6.3f} %  "
-                  f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
+                  f"RMS {100 * r['rms_err']:6.3f} %  bed {r['bed_height_dx']:.3f} dx  "
+                  + (f"packed in {r['packing_iterations']} it ({r['packing_s']:.0f} s, gap {r['packing_gap_dx'][0]:.2f} -> "
+                     f"{r['packing_gap_dx'][1]:.2f} dx)  " if r['packed'] else "")
+                  + (f"sphere median {100 * r['sphere_median_err']:+.2f} % p90 {100 * r['sphere_p90_abs_err']:.2f} % "
+                     f"({r['sphere_n']} wet, {r['sphere_dry']} dry)  " if "sphere_n" in r else "")
+                  + f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
                   f"{r['steps_per_s']:6.1f} steps/s  CG {r['mean_cg']:5.1f} it/step  "
                   f"N {r['n_fluid']}+{r['n_wall']}", flush=True)
         plot(case, results, a.out)
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(rows, f, indent=1)
     with open(os.path.join(a.out, "summary.md"), "w") as f:
-        f.write("| case | boundary | bottom err (H) | bottom err (H - dx/2) | bottom err (volume depth) | floor wall err (H) | RMS err | max speed (m/s) | inside solid | steps/s | CG it/step |\n")
-        f.write("|---|---|---|---|---|---|---|---|---|---|---|\n")
+        f.write("| case | treatment | bottom (H) | bottom (H_v) | floor wall (H_v) | RMS (H_v) | largest speed (m/s) | "
+                "bed (dx) | packed | sphere median / p90 | inside solid | steps/s | CG it/step |\n")
+        f.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
+            sph = (f"{100 * r['sphere_median_err']:+.2f} / {100 * r['sphere_p90_abs_err']:.2f} %" if "sphere_n" in r else "")
             f.write(f"| {r['case']} | {r['boundary']} | {100 * r['bottom_err_physical']:+.3f} % | "
-                    f"{100 * r['bottom_err_top_centres']:+.3f} % | {100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['floor_wall_err']:+.3f} % | {100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | "
-                    f"{r['particles_inside_solid']} | {r['steps_per_s']:.1f} | {r['mean_cg']:.1f} |\n")
+                    f"{100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['floor_wall_err_volume_depth']:+.3f} % | "
+                    f"{100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | {r['bed_height_dx']:.3f} | "
+                    f"{'yes' if r['packed'] else 'no'} | {sph} | {r['particles_inside_solid']} | {r['steps_per_s']:.1f} | {r['mean_cg']:.1f} |\n")
     print(f"wrote {a.out}/summary.md")
 
 
