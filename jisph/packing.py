@@ -184,7 +184,8 @@ def cache_dir() -> Path:
     return Path(os.environ.get("JISPH_CACHE") or Path.home() / ".cache" / "jisph") / "packing"
 
 
-def _residual(x, pts, search, nbrs, n_fluid, kernel, h, volumes):
+def _residual(x, pts, nbrs, n_fluid, kernel, h, volumes):
+    """grad C_i over fluid, air and wall images (n_fluid, dim)."""
     pr = ops.pairs(x, pts, nbrs.idx[:n_fluid], kernel, h)
     grad_c = ops.concentration_gradient(pr, jnp.where(pr.mask, ops.gather(volumes, nbrs.idx[:n_fluid]), 0.0))
     return grad_c
@@ -281,7 +282,7 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
     def one(carry, _):
         x, lid, nbrs, push0 = carry
         nbrs = search.update(points(x, lid), nbrs)
-        g = _residual(x, points(x, lid), search, nbrs, n, kernel, h, volumes)
+        g = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
         dr = -options.rate * h * h * g
         size = jnp.sqrt(jnp.sum(dr**2, -1, keepdims=True))
         dr = keep * dr * jnp.minimum(1.0, step_cap / jnp.maximum(size, 1e-30))
@@ -299,7 +300,7 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
     x, lid = jnp.asarray(scene.fluid_x, dtype), jnp.zeros((), dtype)
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
     push0 = push(x, lid, nbrs)  # the lattice fill's push on the lid
-    g0 = _residual(x, points(x, lid), search, nbrs, n, kernel, h, volumes)
+    g0 = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
     err0 = density_error(x, points(x, lid), nbrs, n, n_air, kernel, h, volumes, dx)
     res0 = float(h * jnp.max(jnp.sqrt(jnp.sum(g0**2, -1))))
     res_mean0 = float(h * jnp.mean(jnp.sqrt(jnp.sum(g0**2, -1))))
@@ -315,7 +316,7 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
         done += chunk
         res = float(r[-1])
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
-    g1 = _residual(x, points(x, lid), search, nbrs, n, kernel, h, volumes)
+    g1 = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
     err1 = density_error(x, points(x, lid), nbrs, n, n_air, kernel, h, volumes, dx)
     xp = np.array(x, float)
     # nothing may end up in a solid or within dx/4 of it: such particles are moved out along the normal

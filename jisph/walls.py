@@ -5,6 +5,8 @@
   once per solver.
 - ``wall_table``: the rows that list a wall neighbour and those walls, with gathers and scatters
   between rows and walls; every wall-pair-only quantity is computed over it.
+- ``images``: the wall pairs with each wall particle's solid on the layers of a grid-conforming wall
+  (``geometry.wall_images``), for the sums that set where the fluid rests (``surface``);
 - ``markers``: each wall particle's marker weights, completeness and dry flag, and ``marker_shepard``,
   the one Shepard sum at the markers (marker pressure, marker velocity, wall velocity).
 - ``pair_kinematics`` and ``neumann_data``: the per-pair data of the wall's Neumann condition, the
