@@ -14,8 +14,8 @@ from jisph.sensors import wall_surface_pressure
 def test_lagged_mvmrg_correction_holds_an_off_grid_tank():
     """MVMRG.lagged (the deferred correction from the last step's pressure, one solve per
     step) on a tank 0.3 dx off the wall grid, where the correction matters: rho g H at the floor within
-    3 % at this coarse dx (10 layers; the default treatment reads -2.4 % here, -1.1 % at dx = 10 mm)
-    and the water at rest."""
+    3 % at this coarse dx (10 layers) and the water at rest (the default treatment off the grid:
+    tests/test_packing.py)."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.2, width=0.4, offset=0.3)
     config = jisph.Config(boundary=jisph.boundary.MVMRG(lagged=True, sweeps=0))
     params = jisph.default_params(scene)
