@@ -202,7 +202,8 @@ def _density(x, pts, nbrs, n_fluid, n_air, kernel, h, volumes, dx):
     w0 = kernel.w(jnp.zeros((), x.dtype), h)
     lat = lattice_offsets(x.shape[1], int(np.ceil(kernel.support * h / dx)) + 1) * dx
     rho_lat = float(np.sum(np.asarray(kernel.w(jnp.asarray(np.linalg.norm(lat, axis=-1), x.dtype), h))))
-    ratio = (dx ** x.shape[1]) * (w0 + ops.row_sum(pr.w * v) / dx ** x.shape[1]) / (dx ** x.shape[1] * rho_lat)
+    vol = dx ** x.shape[1]
+    ratio = (vol * w0 + ops.row_sum(pr.w * v)) / (vol * rho_lat)
     return np.asarray(ratio, float), np.asarray(jnp.any(pr.mask & is_air, axis=1))
 
 
