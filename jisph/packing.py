@@ -40,6 +40,9 @@ from .geometry import fluid_clearance, wall_images
 from .neighbors import make_neighbor_search
 
 PACKING_MODES = ("auto", "on", "off")
+# the lid's move per iteration, as a fraction of the move that would bring the water's mean density to
+# the lattice's at once (the water below follows over tens of iterations)
+LID_RATE = 0.1
 # a cached fill is reused only by the same packing code (this file's text is part of the key)
 _SOURCE = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
@@ -191,17 +194,22 @@ def _residual(x, pts, nbrs, n_fluid, kernel, h, volumes):
     return grad_c
 
 
-def _density(x, pts, nbrs, n_fluid, n_air, kernel, h, volumes, dx):
-    """(rho / rho_lattice over fluid and walls, whether the row's support holds an air point)."""
+def _lattice_density(kernel, h, dx, dim):
+    """sum_j W(x_j) over a whole lattice of spacing dx (the fill's density in the bulk, per volume)."""
     from .surface import lattice_offsets
 
+    lat = lattice_offsets(dim, int(np.ceil(kernel.support * h / dx)) + 1) * dx
+    return float(np.sum(np.asarray(kernel.w(jnp.asarray(np.linalg.norm(lat, axis=-1)), h))))
+
+
+def _density(x, pts, nbrs, n_fluid, n_air, kernel, h, volumes, dx):
+    """(rho / rho_lattice over fluid and walls, whether the row's support holds an air point)."""
     idx = nbrs.idx[:n_fluid]
     pr = ops.pairs(x, pts, idx, kernel, h)
     is_air = (idx >= n_fluid) & (idx < n_fluid + n_air)
     v = jnp.where(pr.mask & ~is_air, ops.gather(volumes, idx), 0.0)
     w0 = kernel.w(jnp.zeros((), x.dtype), h)
-    lat = lattice_offsets(x.shape[1], int(np.ceil(kernel.support * h / dx)) + 1) * dx
-    rho_lat = float(np.sum(np.asarray(kernel.w(jnp.asarray(np.linalg.norm(lat, axis=-1), x.dtype), h))))
+    rho_lat = _lattice_density(kernel, h, dx, x.shape[1])
     vol = dx ** x.shape[1]
     ratio = (vol * w0 + ops.row_sum(pr.w * v)) / (vol * rho_lat)
     return np.asarray(ratio, float), np.asarray(jnp.any(pr.mask & is_air, axis=1))
@@ -241,11 +249,14 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
     hi = np.maximum(x0.max(0), fixed.max(0) if len(fixed) else x0.max(0))
     search = make_neighbor_search(lo, hi, kernel.support * h, 0.5 * dx, capacity_multiplier=1.3, n_rows=n)
     step_cap = options.max_move * dx
-    # The air is a lid: it moves as one along -g, up when the water below pushes it harder than the
-    # lattice fill did at t = 0 and down when less (the water that fills the gaps along a wall comes
-    # from the top), and the top row under it keeps its height relative to it (moves across gravity
-    # only): the step holds every free-surface particle at one Dirichlet value, so a row at uneven
-    # heights would start waves.
+    # The air is a lid: it moves as one along -g, down while the water below it is less dense than
+    # the lattice (mean rho / rho_lat over the particles whose support holds no air point) and up while
+    # denser, so that the packed water fills the gaps along the walls with its own volume (the water
+    # that fills them comes from the top), and the top row under it keeps its height relative to it
+    # (moves across gravity only): the step holds every free-surface particle at one Dirichlet value,
+    # so a row at uneven heights would start waves. (A lid moved by the water's push on it, against
+    # the lattice fill's push at t = 0, left the packed water of the 3-D tank around a sphere 1.0 %
+    # below the lattice density: the push sees only the top rows' spacing.)
     keep = np.ones((n, dim))
     g = np.asarray(scene.gravity, float)
     up = np.zeros(dim)
@@ -273,34 +284,41 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
     def points(x, lid):
         return jnp.concatenate([x, air0 + lid * up_j, walls_j], 0)
 
-    def push(x, lid, nbrs):
-        """How hard the water pushes the lid: sum over fluid-air pairs of V grad_i W_ia . up."""
-        idx = nbrs.idx[:n]
-        pr = ops.pairs(x, points(x, lid), idx, kernel, h)
-        v = jnp.where(pr.mask & ops.gather(is_air_pt, idx), ops.gather(volumes, idx), 0.0)
-        return jnp.sum(ops.concentration_gradient(pr, v) @ up_j)
+    w0 = kernel.w(jnp.zeros((), dtype), h)
+    rho_lat = _lattice_density(kernel, h, dx, dim)
+    column = float(np.ptp(x0 @ up)) + dx  # the water's height (m)
 
     def one(carry, _):
-        x, lid, nbrs, push0 = carry
-        nbrs = search.update(points(x, lid), nbrs)
-        g = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
+        x, lid, nbrs = carry
+        pts = points(x, lid)
+        nbrs = search.update(pts, nbrs)
+        idx = nbrs.idx[:n]
+        pr = ops.pairs(x, pts, idx, kernel, h)
+        v = jnp.where(pr.mask, ops.gather(volumes, idx), 0.0)
+        g = ops.concentration_gradient(pr, v)
         dr = -options.rate * h * h * g
         size = jnp.sqrt(jnp.sum(dr**2, -1, keepdims=True))
         dr = keep * dr * jnp.minimum(1.0, step_cap / jnp.maximum(size, 1e-30))
-        dlid = jnp.clip(options.rate * h * h * (push(x, lid, nbrs) - push0) / max(n_air, 1), -step_cap, step_cap)
-        dlid = jnp.where(n_air > 0, dlid, 0.0)
-        return (x + dr + top_j * dlid * up_j, lid + dlid, nbrs, push0), h * jnp.mean(jnp.sqrt(jnp.sum(g**2, -1)))
+        if n_air:
+            air_pair = pr.mask & ops.gather(is_air_pt, idx)
+            ratio = (dx**dim * w0 + ops.row_sum(pr.w * jnp.where(air_pair, 0.0, v))) / (dx**dim * rho_lat)
+            inner = ~jnp.any(air_pair, axis=1)
+            mean = jnp.sum(jnp.where(inner, ratio, 0.0)) / jnp.maximum(jnp.sum(inner), 1)
+            # a fraction of the move that would bring the mean to the lattice's at once
+            dlid = jnp.clip(LID_RATE * (mean - 1.0) * column, -step_cap, step_cap)
+        else:
+            dlid = jnp.zeros((), dtype)
+        return (x + dr + top_j * dlid * up_j, lid + dlid, nbrs), h * jnp.mean(jnp.sqrt(jnp.sum(g**2, -1)))
 
     chunk = 50
 
     @jax.jit
-    def run(x, lid, nbrs, push0):
-        (x, lid, nbrs, _), res = jax.lax.scan(one, (x, lid, nbrs, push0), None, length=chunk)
+    def run(x, lid, nbrs):
+        (x, lid, nbrs), res = jax.lax.scan(one, (x, lid, nbrs), None, length=chunk)
         return x, lid, nbrs, res
 
     x, lid = jnp.asarray(scene.fluid_x, dtype), jnp.zeros((), dtype)
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
-    push0 = push(x, lid, nbrs)  # the lattice fill's push on the lid
     g0 = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
     err0 = density_error(x, points(x, lid), nbrs, n, n_air, kernel, h, volumes, dx)
     res0 = float(h * jnp.max(jnp.sqrt(jnp.sum(g0**2, -1))))
@@ -309,24 +327,31 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
     done, res = 0, res_mean0
     while done < options.iterations and res > options.tol:
-        x1, lid1, nbrs1, r = run(x, lid, nbrs, push0)
+        x1, lid1, nbrs1, r = run(x, lid, nbrs)
         if bool(nbrs1.did_buffer_overflow):
             nbrs = search.allocate(points(x, lid), extra_capacity=16)
             continue
         x, lid, nbrs = x1, lid1, nbrs1
         done += chunk
         res = float(r[-1])
+    xp = np.array(x, float)
+    # nothing may end up in a solid or within dx/4 of it: such particles are moved out along the normal
+    # (again, while one moved out of a face is still too close to another: the corners of a box)
+    put_back = np.zeros(n, bool)
+    for _ in range(3):
+        moved = False
+        for shape in scene.shapes:
+            phi, nrm = shape.distance(xp)
+            close = phi < 0.25 * dx - 1e-9 * dx
+            xp[close] += (0.25 * dx - phi[close])[:, None] * nrm[close]
+            put_back |= close
+            moved |= bool(close.any())
+        if not moved:
+            break
+    x = jnp.asarray(xp, dtype)
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
     g1 = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
     err1 = density_error(x, points(x, lid), nbrs, n, n_air, kernel, h, volumes, dx)
-    xp = np.array(x, float)
-    # nothing may end up in a solid or within dx/4 of it: such particles are moved out along the normal
-    put_back = np.zeros(n, bool)
-    for shape in scene.shapes:
-        phi, nrm = shape.distance(xp)
-        close = phi < 0.25 * dx
-        xp[close] += (0.25 * dx - phi[close])[:, None] * nrm[close]
-        put_back |= close
     report = dict(iterations=done, residual_start=res0, residual_mean_start=res_mean0,
                   residual=float(h * jnp.max(jnp.sqrt(jnp.sum(g1**2, -1)))),
                   residual_mean=float(h * jnp.mean(jnp.sqrt(jnp.sum(g1**2, -1)))),

@@ -72,9 +72,10 @@ def _density_ratio(x, scene, walls, h):
 
 def test_packed_sloped_tank_fills_the_gaps_and_rests_at_the_lattice_density(tmp_path, monkeypatch):
     """60-degree slope, dx 10 mm: the lattice fill leaves gaps of 0.76 dx along the slope; packed, no
-    gap is wider than 0.6 dx, nothing is inside a solid, and after 0.5 s at rest the density of the
-    water more than 2h below its surface is within 1 % of the lattice's at 99 % of the particles (the
-    worst, +1.1 %, sits in the floor's corner)."""
+    gap is wider than 0.6 dx, nothing is inside a solid, the packed water more than 2h below its
+    surface is at the lattice's density in the mean (its own volume fills the gaps: -0.01 %; a lid
+    moved by the water's push on it left it at -0.38 %), and after 0.5 s at rest its density is within
+    1 % of the lattice's at 99 % of the particles (the worst, +1.1 %, sits in the floor's corner)."""
     monkeypatch.setenv("JISPH_CACHE", str(tmp_path))
     dx = 0.01
     scene = jisph.scenes.hydrostatic_tank(dx=dx, offset=0.3, slope_deg=60.0)
@@ -86,6 +87,9 @@ def test_packed_sloped_tank_fills_the_gaps_and_rests_at_the_lattice_density(tmp_
     assert rep["put_back"] == 0 and rep["residual_mean"] < 0.2 * rep["residual_mean_start"], rep
     assert inside_count(body_clearance(scene.bodies, solver.scene.fluid_x))[0] == 0
     assert fluid_clearance(scene.shapes, solver.scene.fluid_x).min() > 0.25 * dx
+    x0 = np.asarray(solver.scene.fluid_x, float)
+    packed = _density_ratio(x0, scene, solver.walls, 1.3 * dx)[x0[:, 1] < x0[:, 1].max() - 2.6 * dx]
+    assert abs(np.mean(packed) - 1.0) < 1e-3, np.mean(packed)
     state, _ = jisph.simulate(solver, solver.init(params), params, 400, chunk=50)
     x = np.asarray(state.x, float)
     ratio = _density_ratio(x, scene, solver.walls, 1.3 * dx)
@@ -134,3 +138,29 @@ def test_off_grid_tank_bed_layer_rests_half_a_spacing_above_the_floor(offset):
     bottom = float(hist.array("sensors")[t >= t[-1] - 0.2, 0].mean())
     assert abs(bottom / (scene.rho0 * 9.81 * scene.info["depth_volume"]) - 1.0) < 0.005
     assert all(inside_count(body_clearance(scene.bodies, s["x"]))[0] == 0 for s in hist.snapshots)
+
+
+def _coverage_module():
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "wall_coverage.py")
+    spec = importlib.util.spec_from_file_location("wall_coverage", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_curved_mesh_wall_covers_its_surface_without_holes():
+    """The icosphere (r = 0.05 m, dx 10 mm) of the 3-D sphere tank: half a spacing out from its
+    surface, the wall images' kernel sum matches the exact integral of W over the ball to what a
+    grid-conforming plane wall's layers give, in the mean within 1 % of a full support and nowhere
+    (at 99 % of 120 probes) more than 3 % short; the raw wall particles, at their grid points, miss
+    by more than 2 % at a quarter of the probes (experiments/wall_coverage.py)."""
+    cov = _coverage_module()
+    scene = jisph.scenes.hydrostatic_tank(dx=0.01, dim=3, offset=0.3, width=0.2, sphere_radius=0.05)
+    r = cov.coverage(scene, "sphere", count=120, exact="ball")
+    near = r[0.5]
+    assert abs(near["images"]["mean"]) < 0.01 and near["images"]["p1"] > -0.03, near
+    assert near["raw"]["over_2pct"] > 0.25, near
+    assert abs(r[1.0]["images"]["mean"]) < 0.01 and r[1.0]["images"]["p1"] > -0.02, r[1.0]
