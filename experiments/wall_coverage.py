@@ -30,15 +30,19 @@ from scipy.spatial import cKDTree
 
 import jisph
 from jisph import geometry as G
+from jisph.kernels import get_kernel
 from jisph.mesh import MeshSolid
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DISTANCES = (0.5, 1.0, 1.5)
 
 
+_KERNEL = get_kernel("wendland_c2", 3)
+
+
 def wendland3(r, h):
-    q = np.asarray(r) / h
-    return np.where(q < 2.0, 21.0 / (16.0 * np.pi * h**3) * (1.0 - q / 2.0) ** 4 * (2.0 * q + 1.0), 0.0)
+    """The step's Wendland C2 kernel (jisph.kernels), as numpy."""
+    return np.asarray(_KERNEL.w(np.asarray(r, np.float32), h), float)
 
 
 def kernel_sum(probes, pts, vol, h):
