@@ -155,6 +155,59 @@ def inelastic_collision(distance: float = 0.8, restitution: float = 0.2, surface
                   accelerate=accelerate)
 
 
+def wall_friction(nu: float = 8.9e-7, kappa: float = 0.41, roughness: float = 9.8) -> Effect:
+    """Bed friction from the log law of the wall (a wall function, as finite-volume codes put one in
+    the first cell): the turbulent wall shear stress on each fluid particle near a solid.
+
+    For fluid particle i, from its wall neighbours w (kernel weights W_iw): the wall normal n_i, the
+    distance to the surface y_i = mean of (x_i - X_w) . n_w - depth_w, the wall velocity U_i, and the
+    tangential slip u_t = |(u_i - U_i) - ((u_i - U_i) . n_i) n_i|. The friction velocity u_tau
+    solves the smooth-wall log law u_t / u_tau = ln(E y_i u_tau / nu) / kappa (E = ``roughness``,
+    y+ held at or above 11.2, where the log law meets the viscous sublayer). The stress beyond the
+    laminar one, tau / rho = max(u_tau^2 - nu u_t / y_i, 0) (the laminar part belongs to the
+    viscosity), acts against the slip, spread over the particles by the wall's surface delta
+    2 |sum_w V_w grad W_iw|, whose integral across the fluid side of a flat wall is one: the force per
+    wall area is rho tau whatever the resolution.
+
+    Why: the dam break's surge needs bed friction (docs/results.md, Lobovský 2-D), and an eddy viscosity
+    everywhere (``sps_turbulence``) that supplies it at no-slip walls makes the wall pressure noisy.
+    """
+    for k, v, lo in (("nu", nu, 0.0), ("kappa", kappa, 0.0), ("roughness", roughness, 1.0)):
+        if not float(v) > lo:
+            raise ValueError(f"wall_friction: {k} must be > {lo:g}, got {v}")
+    y_plus_lam = 11.2
+
+    def accelerate(ctx, prm):
+        pf = ctx.pf
+        wall = pf.mask & ctx.is_wall_j
+        wgt = jnp.where(wall, pf.w, 0.0)
+        wsum = jnp.sum(wgt, -1)
+        wet = wsum > 0
+        inv = 1.0 / jnp.where(wet, wsum, 1.0)
+        n_w = ops.gather(ctx.wall_n, ctx.idx_wall_local)
+        n_i = jnp.sum(wgt[..., None] * n_w, 1)
+        n_i = n_i / jnp.sqrt(jnp.sum(n_i * n_i, -1, keepdims=True) + 1e-30)
+        y_w = jnp.sum(pf.xij * n_w, -1) - ops.gather(ctx.wall_depth, ctx.idx_wall_local)
+        y = jnp.maximum(jnp.sum(wgt * y_w, -1) * inv, 0.25 * ctx.dx)
+        u_wall = jnp.sum(wgt[..., None] * ops.gather(ctx.wall_u, ctx.idx_wall_local), 1) * inv[:, None]
+        rel = ctx.u - u_wall
+        slip = rel - jnp.sum(rel * n_i, -1, keepdims=True) * n_i
+        u_t = jnp.sqrt(jnp.sum(slip * slip, -1) + (1e-9 * ctx.dx / ctx.dt) ** 2)
+        nu_, kap, e = prm["nu"], prm["kappa"], prm["roughness"]
+        u_tau = u_t / y_plus_lam
+        for _ in range(6):  # fixed point: contracts by 1/ln(E y+) (< 0.22 for y+ >= 11.2) per pass
+            y_plus = jnp.maximum(y * u_tau / nu_, y_plus_lam)
+            u_tau = kap * u_t / jnp.log(e * y_plus)
+        tau = jnp.maximum(u_tau**2 - nu_ * u_t / y, 0.0)
+        grad_gamma = jnp.sum(jnp.where(wall, ctx.v_all, 0.0)[..., None] * pf.gradw, 1)
+        delta = 2.0 * jnp.sqrt(jnp.sum(grad_gamma * grad_gamma, -1))
+        a = -(tau * delta / u_t)[:, None] * slip
+        return jnp.where(wet[:, None], a, 0.0)
+
+    return Effect("wall_friction", {"nu": float(nu), "kappa": float(kappa), "roughness": float(roughness)},
+                  accelerate=accelerate)
+
+
 EFFECTS = {
     "gravity": gravity,
     "laminar_viscosity": laminar_viscosity,
@@ -162,4 +215,5 @@ EFFECTS = {
     "particle_shifting": particle_shifting,
     "particle_collision": particle_collision,
     "inelastic_collision": inelastic_collision,
+    "wall_friction": wall_friction,
 }

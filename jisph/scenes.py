@@ -16,11 +16,12 @@ RHO_WATER = 997.0
 
 
 def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, inelastic: float = 0.0,
-                  turbulence: float = 0.0) -> list:
+                  turbulence: float = 0.0, wall_friction: bool = False) -> list:
     """Gravity (y down), laminar viscosity if nu > 0, SPS turbulence (Smagorinsky constant
     ``turbulence``) if turbulence > 0, particle shifting if shifting > 0, particle collision (pairs
     closer than ``collision * dx`` are separated) if collision > 0, inelastic collision (approaching
-    pairs closer than ``inelastic * dx`` collide, restitution 0.2) if inelastic > 0."""
+    pairs closer than ``inelastic * dx`` collide, restitution 0.2) if inelastic > 0, the log-law wall
+    function (viscosity nu) if ``wall_friction``."""
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
     if nu > 0:
         effs.append(fx.laminar_viscosity(nu))
@@ -32,6 +33,8 @@ def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, 
         effs.append(fx.particle_collision(collision))
     if inelastic > 0:
         effs.append(fx.inelastic_collision(inelastic))
+    if wall_friction:
+        effs.append(fx.wall_friction(nu if nu > 0 else 8.9e-7))
     return effs
 
 
@@ -150,6 +153,7 @@ def lobovsky_dam_break(
     collision: float = 0.5,
     inelastic: float = 0.8,
     turbulence: float = 0.0,
+    wall_friction: bool = False,
     lid: bool = False,
     rho0: float = RHO_WATER,
 ) -> Scene:
@@ -157,7 +161,8 @@ def lobovsky_dam_break(
     (x 0.15 m in 3-D), reservoir 0.6 m long filled to ``water_height``, a gate at x = 0.6 m lifted at
     ``gate_speed`` (m/s; t = 0 at its first motion; None removes it at t = 0), sensors 1-4 on the
     downstream wall at 3, 15, 30, 80 mm above the bed (centreline, 4.2 mm face). ``turbulence``: the
-    Smagorinsky constant of the SPS eddy viscosity (0: none; the constants tried: docs/history.md, Lobovský 2-D sensors). ``lid``: the tank
+    Smagorinsky constant of the SPS eddy viscosity (0: none; the constants tried: docs/history.md, Lobovský 2-D sensors). ``wall_friction``: the log-law wall function
+    (``jisph.effects.wall_friction``) on every wall. ``lid``: the tank
     closed at its top, 0.6 m (the run-up of the H = 600 mm case climbs over an open tank's wall)."""
     if dx <= 0 or water_height <= 0:
         raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")
@@ -178,7 +183,7 @@ def lobovsky_dam_break(
     shapes = [b.shape for b in bodies]
     x = _fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
     p = rho0 * G * (water_height - x[:, 1])
-    effs = water_effects(dim, nu, shifting, collision, inelastic, turbulence)
+    effs = water_effects(dim, nu, shifting, collision, inelastic, turbulence, wall_friction)
     zc = (0.5 * B,) if dim == 3 else ()
     nrm = (-1.0, 0.0) + ((0.0,) if dim == 3 else ())
     sensors = tuple(Sensor(f"sensor{k + 1}", (L, yk) + zc, nrm, face=0.0042) for k, yk in enumerate((0.003, 0.015, 0.03, 0.08)))

@@ -226,7 +226,7 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     nd = wl.neumann_data(table, mk, kin, s.geom, u, uw, aw, surf.surface, surf.ratio_wet, s.rho0, s.g, s.g_mag, s.dt)
     stage("predictor")  # 3. u* from the effects
     ctx = StepContext(config=cfg, dtype=s.dtype, dx=s.dx, dt=s.dt, h=h, u=u, x=x, pf=fp.pairs, L=coef.L, a_all=coef.a_all,
-                      v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal,
+                      v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal, wall_depth=s.geom.depth,
                       walls=cfg.walls, idx_fluid_only=fp.idx_fluid_only, idx_wall_local=fp.idx_wall_local,
                       is_wall_j=fp.is_wall_j, normal_fluid=surf.normal, near_surf=surf.near, grad_c=surf.grad_c,
                       surface=surf.surface)

@@ -189,3 +189,55 @@ def test_inelastic_collision_keeps_momentum_and_loses_energy_in_a_cloud():
     assert np.abs(du).max() > 0.1  # some pairs collide
     np.testing.assert_allclose(du.sum(0), 0.0, atol=1e-5)
     assert np.sum((u + du) ** 2) < np.sum(u**2)
+
+
+def _floor_friction(u_profile, dx=0.01, h_over_dx=1.3, wall_speed=0.0, nu=1e-6, width=40, height=8, layers=4):
+    """wall_friction's acceleration on a lattice of fluid over a flat floor at y = 0 (wall particles
+    below it, moving along x at ``wall_speed``), u_x = u_profile(y); returns (a, x, the force per
+    wall length per unit density over the middle half, m^2/s^2)."""
+    from types import SimpleNamespace
+
+    from jisph import operators as ops
+    from jisph.kernels import get_kernel
+
+    xs = (np.arange(width) + 0.5) * dx
+    xf = np.array([(a, b) for a in xs for b in (np.arange(height) + 0.5) * dx])
+    xw = np.array([(a, b) for a in xs for b in -(np.arange(layers) + 0.5) * dx])
+    pts = np.concatenate([xf, xw])
+    nf, nw = len(xf), len(xw)
+    idx = np.argsort(np.linalg.norm(xf[:, None] - pts[None], axis=-1), 1)[:, 1:81]
+    is_wall = idx >= nf
+    pf = ops.pairs(jnp.asarray(xf), jnp.asarray(pts), jnp.asarray(idx), get_kernel("wendland_c2", 2), h_over_dx * dx)
+    u = np.zeros_like(xf)
+    u[:, 0] = u_profile(xf[:, 1])
+    ctx = SimpleNamespace(dx=dx, dt=1e-4, u=jnp.asarray(u), pf=pf, is_wall_j=jnp.asarray(is_wall),
+                          idx_wall_local=jnp.asarray(np.where(is_wall, idx - nf, nw)),
+                          v_all=jnp.where(pf.mask, dx * dx, 0.0), wall_n=jnp.asarray(np.tile([0.0, 1.0], (nw, 1))),
+                          wall_depth=jnp.asarray(-xw[:, 1]), wall_u=jnp.asarray(np.tile([wall_speed, 0.0], (nw, 1))))
+    eff = fx.wall_friction(nu=nu)
+    a = np.asarray(eff.accelerate(ctx, eff.defaults))
+    mid = np.abs(xf[:, 0] - xs.mean()) < width * dx / 4
+    return a, xf, a[mid, 0].sum() * dx * dx / (width / 2 * dx)
+
+
+def test_wall_friction_takes_the_log_law_stress_out_of_a_log_profile():
+    """Over a flat floor, a log-law profile u = (u_tau / kappa) ln(E y u_tau / nu) has the same
+    friction velocity at every height: the force per wall area must be -rho u_tau^2, less the
+    laminar nu u_t / y the viscosity carries (1e-9 m^2/s here: negligible), whatever the resolution;
+    the surface delta's midpoint sum on the lattice reaches 0.974 of it at h = 1.3 dx."""
+    u_tau = 0.1
+    profile = lambda y: u_tau / 0.41 * np.log(9.8 * y * u_tau / 1e-9)  # noqa: E731
+    for dx in (0.005, 0.02):
+        a, x, force = _floor_friction(profile, dx=dx, nu=1e-9)
+        assert abs(force / -(u_tau**2) - 1.0) < 0.03, (dx, force)
+        assert np.all(a[:, 0] <= 0) and np.allclose(a[:, 1], 0.0, atol=1e-6)
+        assert np.all(a[x[:, 1] > 3 * dx] == 0.0)  # beyond the kernel's reach of the wall
+
+
+def test_wall_friction_sees_only_the_slip_against_the_wall():
+    """Fluid moving with its wall feels nothing; the same slip over a moving wall, the same force."""
+    _, _, still = _floor_friction(lambda y: 0.0 * y + 1.5, wall_speed=1.5)
+    assert still == 0.0
+    _, _, at_rest = _floor_friction(lambda y: 0.0 * y + 1.0)
+    _, _, moving = _floor_friction(lambda y: 0.0 * y + 3.0, wall_speed=2.0)
+    assert at_rest < 0 and abs(moving / at_rest - 1.0) < 1e-4
