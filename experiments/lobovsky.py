@@ -48,6 +48,8 @@ from jisph.reference import load_lobovsky
 THRESHOLD = 0.1  # p* that counts as the arrival of the first impact
 WINDOW = 0.5  # t* after arrival over which the first peak and impulse are taken
 SMOOTH = 0.02  # t* moving-average width before comparing with the band
+NOISE = (0.05, (3.0, 5.5))  # the noise metric: RMS of raw minus its 0.05-t* moving average over t* 3-5.5
+LEVEL = (3.0, 5.5)  # t* over which the sensor's mean level is compared with run 5
 SOUND_SPEED = 60.0  # m/s, the default Params.sound_speed (WCSPH codes use 20-40 m/s for this case)
 SHIFTING = 0.1  # the default particle-shifting coefficient of the scene (D = SHIFTING h^2)
 JITTER = 1e-4  # --realisations: initial positions moved by up to this many dx (0.5 um at 5 mm)
@@ -134,18 +136,23 @@ def sensor_metrics(names, t_star, p_star, exp, t_hi, t_window_end=7.0):
     smoothed over SMOOTH t*) and, where the experiment has the sensor, the same from the experiment
     and the errors. For sensor 2 also the fraction of t* in [2.4, t_hi] inside the 2.5-97.5 % band,
     that fraction counting the unreached part of [2.4, t_window_end] as outside, and the trace
-    distance: RMS of (jisph - experiment run), both smoothed, over t* in [2.4, t_hi]."""
+    distance: RMS of (jisph - experiment run), both smoothed, over t* in [2.4, t_hi]. Every sensor: the
+    noise (traces.noise of the raw trace, NOISE) and the level (mean of the smoothed trace over
+    LEVEL t*), with the experiment's and the level's error where it has the sensor."""
     out = {}
     for k, name in enumerate(names):
         ps = traces.smooth(t_star, p_star[:, k], SMOOTH)
         ta, pk, imp = traces.first_impact(t_star, ps, THRESHOLD, WINDOW)
-        row = dict(arrival=ta, first_peak=pk, impulse=imp)
+        row = dict(arrival=ta, first_peak=pk, impulse=imp, noise=traces.noise(t_star, p_star[:, k], *NOISE),
+                   level=traces.level(t_star, ps, LEVEL))
         if exp is not None and name in exp:
             e = exp[name]
             pe = traces.smooth(e["t"], e["p"], SMOOTH)
             ea, epk, eimp = traces.first_impact(e["t"], pe, THRESHOLD, WINDOW)
             row.update(exp_arrival=ea, exp_first_peak=epk, exp_impulse=eimp, arrival_error=ta - ea,
-                       first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1)
+                       first_peak_error=pk / epk - 1, impulse_error=imp / eimp - 1,
+                       exp_noise=traces.noise(e["t"], e["p"], *NOISE), exp_level=traces.level(e["t"], pe, LEVEL))
+            row["level_error"] = row["level"] / row["exp_level"] - 1
             sel = (t_star >= 2.4) & (t_star <= t_hi)
             row["trace_rms"] = (float(np.sqrt(np.mean((ps[sel] - np.interp(t_star[sel], e["t"], pe)) ** 2)))
                                 if np.any(sel) else float("nan"))
@@ -209,7 +216,8 @@ def main(argv=None):
 
 ENSEMBLE_KEYS = (("sensor2", "arrival_error"), ("sensor2", "first_peak_error"), ("sensor2", "impulse_error"),
                  ("sensor2", "band_fraction_2.4_7"), ("sensor2", "trace_rms"), ("sensor4", "arrival_error"),
-                 ("sensor4", "first_peak_error"))
+                 ("sensor4", "first_peak_error"), ("sensor2", "level_error"), ("sensor4", "level_error"),
+                 ("sensor1", "noise"), ("sensor2", "noise"), ("sensor3", "noise"), ("sensor4", "noise"))
 
 
 def ensemble(out):
@@ -252,6 +260,9 @@ def one_run(a, dim, H, overrides, p_over, s_over, out, seed):
                if "exp_arrival" in row else "") +
               (f"   in band {100 * row['band_fraction_2.4_7']:.0f} % of t* in [2.4, 7], trace RMS {row['trace_rms']:.3f} p*"
                if "band_fraction_2.4_7" in row else ""))
+        print(f"    noise {row['noise']:.4f} p*" + (f" (experiment {row['exp_noise']:.4f})" if "exp_noise" in row else "") +
+              f", level over t* {LEVEL[0]}-{LEVEL[1]} {row['level']:.3f} p*" +
+              (f" (experiment {row['exp_level']:.3f}, {100 * row['level_error']:+.0f} %)" if "level_error" in row else ""))
     if res["failed"]:
         print(f"run failed at t* {res['t_end_reached']:.2f}; sensor-2 band fraction over the whole window "
               f"{100 * res['sensors'].get('sensor2', {}).get('band_fraction_of_full_window', float('nan')):.0f} %")

@@ -44,3 +44,21 @@ def band_fraction(t_sim, p_sim, t_band, lo, hi, t_range):
     sel = (t_band >= t_range[0]) & (t_band <= t_range[1])
     ps = np.interp(t_band[sel], t_sim, p_sim)
     return float(np.mean((ps >= np.asarray(lo)[sel]) & (ps <= np.asarray(hi)[sel])))
+
+
+def noise(t, p, width, t_range):
+    """RMS of the raw trace minus its moving average over ``width`` (``smooth``), over the instants
+    in ``t_range``: the high-frequency content a smoothed comparison hides."""
+    t = np.asarray(t, float)
+    p = np.asarray(p, float)
+    sel = (t >= t_range[0]) & (t <= t_range[1])
+    if not np.any(sel):
+        return float("nan")
+    return float(np.sqrt(np.mean((p - smooth(t, p, width))[sel] ** 2)))
+
+
+def level(t, p, t_range):
+    """Mean of p over the instants in ``t_range`` (NaN where none)."""
+    t = np.asarray(t, float)
+    sel = (t >= t_range[0]) & (t <= t_range[1])
+    return float(np.mean(np.asarray(p, float)[sel])) if np.any(sel) else float("nan")
