@@ -3,8 +3,16 @@ import os
 import shutil
 import tempfile
 
-import jax
-import pytest
+# The tests' programs are small: compiling dominates their time, and XLA's CPU backend compiles about
+# twice as fast without LLVM's optimisation passes (the suite on 2 cores: see the README); the results
+# differ from optimised code by reordered sums only (1e-7 m/s in a still tank's u). Set before jax
+# starts its backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
+XLA_TEST_FLAGS = "--xla_backend_optimization_level=0"
+if XLA_TEST_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_TEST_FLAGS).strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 

@@ -9,10 +9,15 @@ recorded with that test's loss).
 
 These are regression pins, not physics checks: the physics is asserted against theory, experiment
 and finite differences elsewhere (test_hydrostatic, test_dam_break, test_gradients, ...).
-On XLA:CPU the same code reproduces them bit for bit; scatter-adds on GPUs are unordered.
+On XLA:CPU the same code and compiler settings (tests/conftest.py: XLA_TEST_FLAGS) reproduce them bit
+for bit; scatter-adds on GPUs are unordered.
 """
 import os
 import sys
+
+if __name__ == "__main__":  # recording: under the compiler settings the tests run with
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import conftest  # noqa: F401
 
 import jax
 import jax.numpy as jnp
