@@ -3,11 +3,12 @@ import os
 import shutil
 import tempfile
 
-# The tests' programs are small: compiling dominates their time, and XLA's CPU backend compiles about
-# twice as fast without LLVM's optimisation passes (the suite on 2 cores: see the README); the results
-# differ from optimised code by reordered sums only (1e-7 m/s in a still tank's u). Set before jax
-# starts its backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
-XLA_TEST_FLAGS = "--xla_backend_optimization_level=0"
+# The tests' programs are small: compiling dominates their time, and XLA's CPU backend compiles them
+# faster with LLVM's lighter optimisation: a 20-step tank test 20.6 s at the default level, 12.4 s at 1,
+# 10.7 s at 0, but level 0 runs the mesh winding numbers 5.5x slower (57 s against 10.4; level 1:
+# 13.3 s). The results differ from optimised code by reordered sums only. Set before jax starts its
+# backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
+XLA_TEST_FLAGS = "--xla_backend_optimization_level=1"
 if XLA_TEST_FLAGS not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_TEST_FLAGS).strip()
 
