@@ -7,12 +7,16 @@
                                  # gate removed, SPS turbulence: sensor 2 in the band 52 % (docs/results.md)
     python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15 --realisations 4
                                  # the same, four realisations: each metric's mean, std and range
+    python experiments/lobovsky.py --scene wall_friction=true
+                                 # the log-law wall function as bed friction: S2 level +8 %, in band 51 %,
+                                 # noise 0.26 p* (default 0.07; docs/results.md)
     python experiments/lobovsky.py --paper3d --dx 0.02  # seed paper §3.2: 3-D, H = 600 mm
 
 2-D H = 300 mm: prints for each sensor the first-impact arrival t*, first peak p* and impulse
 (integral of p* dt* over 0.5 after arrival), with the errors against run 5 of the experiment
 (sensors 2 and 4), and the fraction of t* in [2.4, 7] where sensor 2 (smoothed over 0.02 t*) lies in the
-experimental 2.5-97.5 % band. Also: NaN, particles inside the tank walls, particle count, wall time.
+experimental 2.5-97.5 % band; for each sensor the noise (RMS of the raw trace minus its 0.05-t* moving
+average over t* 3-5.5) and the level (mean over t* 3-5.5), against run 5 where it has the sensor. Also: NaN, particles inside the tank walls, particle count, wall time.
 Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
 
 The flow is chaotic after the first impact: a change at round-off level moves sensor 4's arrival by
