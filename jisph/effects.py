@@ -166,11 +166,14 @@ def wall_friction(nu: float = 8.9e-7, kappa: float = 0.41, roughness: float = 9.
     y+ held at or above 11.2, where the log law meets the viscous sublayer). The stress beyond the
     laminar one, tau / rho = max(u_tau^2 - nu u_t / y_i, 0) (the laminar part belongs to the
     viscosity), acts against the slip, spread over the particles by the wall's surface delta
-    2 |sum_w V_w grad W_iw|, whose integral across the fluid side of a flat wall is one: the force per
-    wall area is rho tau whatever the resolution.
+    2 |sum_w V_w grad W_iw|, whose integral across the fluid side of a flat wall is one (its midpoint
+    sum over a lattice: 0.974 at h = 1.3 dx, 0.990 at 1.4 dx, for any dx): the force per wall area is
+    about rho tau whatever the resolution.
 
-    Why: the dam break's surge needs bed friction (docs/results.md, Lobovský 2-D), and an eddy viscosity
-    everywhere (``sps_turbulence``) that supplies it at no-slip walls makes the wall pressure noisy.
+    Why: the dam break's surge needs bed friction, which an eddy viscosity everywhere
+    (``sps_turbulence``) supplies only at no-slip walls, where it also drags fluid up the moving gate.
+    On the 2-D Lobovský case (5 mm) it brings sensor 2's level from +21 % to +8 % of the experiment's,
+    and the raw traces' noise from 0.07 to 0.26 p*, as SPS does (docs/results.md).
     """
     for k, v, lo in (("nu", nu, 0.0), ("kappa", kappa, 0.0), ("roughness", roughness, 1.0)):
         if not float(v) > lo:
