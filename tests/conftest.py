@@ -26,6 +26,11 @@ atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 os.environ["JISPH_COMPILATION_CACHE"] = _XLA_CACHE  # what jisph.enable_compilation_cache (jisph run) takes
+# packed fills (jisph.packing) likewise: a fill cached by an earlier run under other compiler settings
+# differs in its last bits, and the goldens must not depend on what this machine ran before
+_PACK_CACHE = tempfile.mkdtemp(prefix="jisph-tests-cache-")
+atexit.register(shutil.rmtree, _PACK_CACHE, ignore_errors=True)
+os.environ["JISPH_CACHE"] = _PACK_CACHE
 
 
 @pytest.fixture(scope="session")
