@@ -202,17 +202,22 @@ def _lattice_density(kernel, h, dx, dim):
     return float(np.sum(np.asarray(kernel.w(jnp.asarray(np.linalg.norm(lat, axis=-1)), h))))
 
 
+def _density_ratio(pr, v, air_pair, w0, rho_lat, vol):
+    """(rho / rho_lattice over fluid and walls, the air left out; whether the row's support holds an
+    air point) from the rows' pairs ``pr``, their volumes ``v`` and which pairs are air (JAX)."""
+    ratio = (vol * w0 + ops.row_sum(pr.w * jnp.where(air_pair, 0.0, v))) / (vol * rho_lat)
+    return ratio, jnp.any(air_pair, axis=1)
+
+
 def _density(x, pts, nbrs, n_fluid, n_air, kernel, h, volumes, dx):
-    """(rho / rho_lattice over fluid and walls, whether the row's support holds an air point)."""
+    """_density_ratio at positions x (numpy)."""
     idx = nbrs.idx[:n_fluid]
     pr = ops.pairs(x, pts, idx, kernel, h)
     is_air = (idx >= n_fluid) & (idx < n_fluid + n_air)
-    v = jnp.where(pr.mask & ~is_air, ops.gather(volumes, idx), 0.0)
-    w0 = kernel.w(jnp.zeros((), x.dtype), h)
-    rho_lat = _lattice_density(kernel, h, dx, x.shape[1])
-    vol = dx ** x.shape[1]
-    ratio = (vol * w0 + ops.row_sum(pr.w * v)) / (vol * rho_lat)
-    return np.asarray(ratio, float), np.asarray(jnp.any(pr.mask & is_air, axis=1))
+    v = jnp.where(pr.mask, ops.gather(volumes, idx), 0.0)
+    ratio, near_air = _density_ratio(pr, v, pr.mask & is_air, kernel.w(jnp.zeros((), x.dtype), h),
+                                     _lattice_density(kernel, h, dx, x.shape[1]), dx ** x.shape[1])
+    return np.asarray(ratio, float), np.asarray(near_air)
 
 
 def density_error(x, pts, nbrs, n_fluid, n_air, kernel, h, volumes, dx):
@@ -300,9 +305,8 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
         size = jnp.sqrt(jnp.sum(dr**2, -1, keepdims=True))
         dr = keep * dr * jnp.minimum(1.0, step_cap / jnp.maximum(size, 1e-30))
         if n_air:
-            air_pair = pr.mask & ops.gather(is_air_pt, idx)
-            ratio = (dx**dim * w0 + ops.row_sum(pr.w * jnp.where(air_pair, 0.0, v))) / (dx**dim * rho_lat)
-            inner = ~jnp.any(air_pair, axis=1)
+            ratio, near_air = _density_ratio(pr, v, pr.mask & ops.gather(is_air_pt, idx), w0, rho_lat, dx**dim)
+            inner = ~near_air
             mean = jnp.sum(jnp.where(inner, ratio, 0.0)) / jnp.maximum(jnp.sum(inner), 1)
             # a fraction of the move that would bring the mean to the lattice's at once
             dlid = jnp.clip(LID_RATE * (mean - 1.0) * column, -step_cap, step_cap)
