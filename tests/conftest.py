@@ -18,20 +18,27 @@ import pytest  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
+
+def _run_dir(env, prefix):
+    """A directory fresh for this pytest run, shared by its xdist workers: made by the first process
+    that loads this file (the controller, before it starts the workers, which inherit ``env``) and
+    removed when that process exits."""
+    if not os.environ.get(env):
+        path = tempfile.mkdtemp(prefix=prefix)
+        atexit.register(shutil.rmtree, path, ignore_errors=True)
+        os.environ[env] = path
+    return os.environ[env]
+
+
 # Many tests build the same small solver and compile the same programs; XLA's persistent cache, in a
 # directory fresh for every pytest run (so no result depends on an earlier run), compiles each once
-# (test_run, test_stability, test_effects: 139 -> 123 s).
-_XLA_CACHE = tempfile.mkdtemp(prefix="jisph-tests-xla-")
-atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
+# for all workers (test_run, test_stability, test_effects: 139 -> 123 s in one process).
+_XLA_CACHE = _run_dir("JISPH_COMPILATION_CACHE", "jisph-tests-xla-")  # also what jisph run takes
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-os.environ["JISPH_COMPILATION_CACHE"] = _XLA_CACHE  # what jisph.enable_compilation_cache (jisph run) takes
 # packed fills (jisph.packing) likewise: a fill cached by an earlier run under other compiler settings
 # differs in its last bits, and the goldens must not depend on what this machine ran before
-_PACK_CACHE = tempfile.mkdtemp(prefix="jisph-tests-cache-")
-atexit.register(shutil.rmtree, _PACK_CACHE, ignore_errors=True)
-os.environ["JISPH_CACHE"] = _PACK_CACHE
-
+_run_dir("JISPH_CACHE", "jisph-tests-cache-")
 
 @pytest.fixture(scope="session")
 def shared_data():
