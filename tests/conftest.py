@@ -32,7 +32,8 @@ def _run_dir(env, prefix):
 
 # Many tests build the same small solver and compile the same programs; XLA's persistent cache, in a
 # directory fresh for every pytest run (so no result depends on an earlier run), compiles each once
-# for all workers (test_run, test_stability, test_effects: 139 -> 123 s in one process).
+# for all workers (test_run, test_stability, test_effects: 139 -> 123 s in one process; the suite on
+# 2 cores at level 1: 948 s with a cache per worker, 890 s with one for both).
 _XLA_CACHE = _run_dir("JISPH_COMPILATION_CACHE", "jisph-tests-xla-")  # also what jisph run takes
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
