@@ -20,13 +20,16 @@ SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
 
 def _run_dir(env, prefix):
-    """A directory fresh for this pytest run, shared by its xdist workers: made by the first process
-    that loads this file (the controller, before it starts the workers, which inherit ``env``) and
-    removed when that process exits."""
-    if not os.environ.get(env):
+    """A directory fresh for this pytest run, shared by its xdist workers, put in ``env`` (whatever
+    the user's shell set there): made by the first process that loads this file (the controller,
+    before it starts the workers, which inherit it under a name of the tests' own) and removed when
+    that process exits."""
+    own = "JISPH_TESTS_RUN_" + env
+    if not os.environ.get(own):
         path = tempfile.mkdtemp(prefix=prefix)
         atexit.register(shutil.rmtree, path, ignore_errors=True)
-        os.environ[env] = path
+        os.environ[own] = path
+    os.environ[env] = os.environ[own]
     return os.environ[env]
 
 
@@ -40,6 +43,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 # packed fills (jisph.packing) likewise: a fill cached by an earlier run under other compiler settings
 # differs in its last bits, and the goldens must not depend on what this machine ran before
 _run_dir("JISPH_CACHE", "jisph-tests-cache-")
+
 
 @pytest.fixture(scope="session")
 def shared_data():
