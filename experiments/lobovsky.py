@@ -3,21 +3,20 @@
     python experiments/lobovsky.py                      # 2-D, H = 300 mm, dx = 5 mm, to t* = 7
     python experiments/lobovsky.py --dx 0.01 --t-end 4  # quicker
     python experiments/lobovsky.py --fast               # twice the time step, one pressure solve per step
-    python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15
+    python experiments/lobovsky.py --realisations 3     # three starts: each metric's mean, std and range
+    python experiments/lobovsky.py --params relaxation_time=0.01 --scene shifting=0.1 wall_friction=false
+                                 # the former defaults: S2 level +21 %, in band 22 %, noise 0.07 p*
+    python experiments/lobovsky.py --gate-speed 0 --params relaxation_time=0.01 --scene turbulence=0.09 shifting=0.15 wall_friction=false
                                  # gate removed, SPS turbulence: sensor 2 in the band 52 % (docs/results.md)
-    python experiments/lobovsky.py --gate-speed 0 --scene turbulence=0.09 shifting=0.15 --realisations 4
-                                 # the same, four realisations: each metric's mean, std and range
-    python experiments/lobovsky.py --scene wall_friction=true
-                                 # the log-law wall function as bed friction: S2 level +8 %, in band 51 %,
-                                 # noise 0.26 p* (default 0.07; docs/results.md)
-    python experiments/lobovsky.py --paper3d --dx 0.02  # seed paper §3.2: 3-D, H = 600 mm
+    python experiments/lobovsky.py --paper3d --dx 0.02 --params sound_speed=inf relaxation_time=0.01 --scene shifting=0.05 wall_friction=false
+                                 # seed paper §3.2: 3-D, H = 600 mm, as docs/results.md measured it
 
 2-D H = 300 mm: prints for each sensor the first-impact arrival t*, first peak p* and impulse
 (integral of p* dt* over 0.5 after arrival), with the errors against run 5 of the experiment
 (sensors 2 and 4), and the fraction of t* in [2.4, 7] where sensor 2 (smoothed over 0.02 t*) lies in the
 experimental 2.5-97.5 % band; for each sensor the noise (RMS of the raw trace minus its 0.05-t* moving
 average over t* 3-5.5) and the level (mean over t* 3-5.5), against run 5 where it has the sensor. Also: NaN, particles inside the tank walls, particle count, wall time.
-Writes results/lobovsky/{summary.json, sensors.png, snapshot.png}.
+Writes results/lobovsky/{summary.json, traces.npz (raw p* of every sensor, every step), sensors.png, snapshot.png}.
 
 The flow is chaotic after the first impact: a change at round-off level moves sensor 4's arrival by
 0.1 t* and the band fraction by several points (docs/results.md). ``--realisations K`` runs K starts
@@ -27,10 +26,12 @@ OUT/realisation_k/ and writes each metric's mean, standard deviation and range t
 extend one ensemble: it is taken over every OUT/realisation_*/ with the same settings.
 
 Defaults (the values tried: docs/history.md, Lobovský 2-D sensors): slightly compressible, ``Params.sound_speed`` = 60 m/s (SOUND_SPEED;
-docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), and particle
-shifting 0.1 (SHIFTING; ``--scene shifting=0.05`` for the scene's default); the scene's inelastic
-collision (``--scene inelastic=0`` turns it off). At dx = 5 mm: arrivals +0.059 / +0.082 t*, sensor
-2 in the band 25 % of the window, trace RMS 0.29 p* (0.54 before the inelastic collision).
+docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solver), relaxation time
+0.003 s (RELAXATION_TIME; the library's default 0.01), particle shifting 0.15 (SHIFTING; the
+scene's default 0.05), the log-law wall function on every wall (WALL_FRICTION; ``--scene
+wall_friction=false`` turns it off) and the scene's inelastic collision (``--scene inelastic=0``).
+At dx = 5 mm, three realisations: arrivals +0.107 / +0.113 t*, sensor 2 in the band 62.6 % of the
+window, its level over t* 3-5.5 +4.2 %, noise 0.019-0.025 p* (docs/results.md).
 """
 from __future__ import annotations
 
@@ -55,7 +56,9 @@ SMOOTH = 0.02  # t* moving-average width before comparing with the band
 NOISE = (0.05, (3.0, 5.5))  # the noise metric: RMS of raw minus its 0.05-t* moving average over t* 3-5.5
 LEVEL = (3.0, 5.5)  # t* over which the sensor's mean level is compared with run 5
 SOUND_SPEED = 60.0  # m/s, the default Params.sound_speed (WCSPH codes use 20-40 m/s for this case)
-SHIFTING = 0.1  # the default particle-shifting coefficient of the scene (D = SHIFTING h^2)
+SHIFTING = 0.15  # the default particle-shifting coefficient of the scene (D = SHIFTING h^2)
+RELAXATION_TIME = 0.003  # s, the default Params.relaxation_time (the library's default: 0.01)
+WALL_FRICTION = True  # the log-law wall function (jisph.effects.wall_friction) as the bed friction
 JITTER = 1e-4  # --realisations: initial positions moved by up to this many dx (0.5 um at 5 mm)
 FAST = {"cfl": 0.4, "boundary.lagged": True, "boundary.sweeps": 0}  # --fast (docs/results.md, throughput)
 
@@ -201,7 +204,7 @@ def main(argv=None):
     def parse(kvs):
         return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
 
-    overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, **parse(a.params)}, {"shifting": SHIFTING, **parse(a.scene)}
+    overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, "relaxation_time": RELAXATION_TIME, **parse(a.params)}, {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.scene)}
     if a.realisations < 1:
         ap.error(f"--realisations must be at least 1, got {a.realisations}")
     if a.first_realisation < 0:
@@ -277,6 +280,8 @@ def one_run(a, dim, H, overrides, p_over, s_over, out, seed):
           f"{res['multigrid_assemblies']} of {res['steps']} steps, neighbour-list re-allocations {res['reallocations']}")
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(res, f, indent=1)
+    # the raw traces (every step), for the noise and any other metric computed later
+    np.savez(os.path.join(out, "traces.npz"), t_star=t_star, p_star=p_star, names=np.array(names))
     plot(out, scene, hist, t_star, p_star, names, exp, solver)
     return res
 
@@ -322,7 +327,7 @@ def plot(out, scene, hist, t_star, p_star, names, exp, solver):
     fig.colorbar(sc, ax=axes.ravel().tolist(), label="p* = p / (rho g H)" + (", centre plane" if scene.dim == 3 else ""))
     fig.savefig(os.path.join(out, "snapshot.png"), dpi=100)
     plt.close(fig)
-    print(f"wrote {out}/summary.json, sensors.png, snapshot.png")
+    print(f"wrote {out}/summary.json, traces.npz, sensors.png, snapshot.png")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ from jisph.step import STAGES
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchmark import floor_of_step  # noqa: E402  (one definition of the floor)
-from lobovsky import FAST, SHIFTING, SOUND_SPEED  # noqa: E402  (the run's settings)
+from lobovsky import FAST, RELAXATION_TIME, SHIFTING, SOUND_SPEED, WALL_FRICTION  # noqa: E402  (the run's settings)
 
 _LOOPS = ("while", "cond", "call", "conditional")  # thunks that contain other thunks (not counted twice)
 
@@ -131,8 +131,9 @@ def main(argv=None):
         ap.error("--dx must be positive, --steps at least 1 and --tstar not negative")
     os.makedirs(a.out, exist_ok=True)
 
-    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3, gate_speed=4.53, shifting=SHIFTING)
-    params = jisph.default_params(scene, sound_speed=SOUND_SPEED)
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3, gate_speed=4.53, shifting=SHIFTING,
+                                            wall_friction=WALL_FRICTION)
+    params = jisph.default_params(scene, sound_speed=SOUND_SPEED, relaxation_time=RELAXATION_TIME)
     config = jisph.Config(h_over_dx_max=1.4).updated(FAST if a.fast else {})
     solver = jisph.make_solver(scene, config, params)
     T = scene.info["time_scale"]

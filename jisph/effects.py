@@ -172,8 +172,10 @@ def wall_friction(nu: float = 8.9e-7, kappa: float = 0.41, roughness: float = 9.
 
     Why: the dam break's surge needs bed friction, which an eddy viscosity everywhere
     (``sps_turbulence``) supplies only at no-slip walls, where it also drags fluid up the moving gate.
-    On the 2-D Lobovský case (5 mm) it brings sensor 2's level from +21 % to +8 % of the experiment's,
-    and the raw traces' noise from 0.07 to 0.26 p*, as SPS does (docs/results.md).
+    On the 2-D Lobovský case (5 mm) it brings sensor 2's level from +21 % to +4-8 % of the experiment's;
+    the slow layer it makes by the bed is more disordered, and with relaxation time 0.01 s and shifting
+    0.1 the raw traces' noise rose from 0.07 to 0.26 p*, which 0.003 s and 0.15 bring to 0.025
+    (docs/results.md, Lobovský 2-D).
     """
     for k, v, lo in (("nu", nu, 0.0), ("kappa", kappa, 0.0), ("roughness", roughness, 1.0)):
         if not float(v) > lo:
