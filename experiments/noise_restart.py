@@ -1,6 +1,7 @@
 """The Lobovský sensors' noise under one knob at a time, from one shared state after the first impact.
 
     python experiments/noise_restart.py                         # the knobs of docs/history.md's table
+    python experiments/noise_restart.py --where                 # where the pressure rings after t* 3
     python experiments/noise_restart.py --base wall_friction=false shifting=0.1 --base-params relaxation_time=0.01 \
         --variants relaxation_time=0.03 relaxation_time=0.005 shifting=0.2   # from the former defaults
 
@@ -12,6 +13,10 @@ the four sensors over t* SETTLE..END, leaving out the first 0.4 t* after the swi
 particle arrangement of the base run adapts to the new setting (a tenfold higher reading there).
 One run of the full case takes 3-4 minutes; a variant here about one. Chaotic flow: compare
 variants within one call, and confirm a choice with full runs (``lobovsky.py --realisations``).
+
+``--where`` instead steps the base state on for 0.3 t* and prints where the pressure rings: each
+fluid particle's pressure minus its 31-step moving average, RMS over those steps, as the median in
+regions of the tank and for the ten ringiest particles (position at mid-window, speed).
 """
 from __future__ import annotations
 
@@ -40,6 +45,29 @@ def build(dx, scene_kw, params_kw):
     return scene, params, jisph.make_solver(scene, jisph.Config(h_over_dx_max=1.4), params)
 
 
+def where(solver, state, params, T, P, span=0.3, k=15):
+    """Per-particle RMS of the pressure minus its (2k+1)-step moving average over ``span`` t*."""
+    import jax
+    step = jax.jit(solver.step)
+    xs, us, ps = [], [], []
+    for _ in range(int(span * T / solver.dt)):
+        state, _ = step(state, params)
+        xs.append(np.asarray(state.x)), us.append(np.asarray(state.u)), ps.append(np.asarray(state.p) / P)
+    p = np.array(ps)
+    c = np.cumsum(np.pad(p, ((k + 1, k), (0, 0)), mode="edge"), 0)
+    rms = np.sqrt(np.mean((p - (c[2 * k + 1:] - c[:-2 * k - 1]) / (2 * k + 1)) ** 2, 0))
+    x, u = xs[len(xs) // 2], us[len(us) // 2]
+    print(f"pressure minus its {2 * k + 1}-step moving average, RMS over t* {float(state.t) / T - span:.2f}-{float(state.t) / T:.2f} (p*):")
+    for (x0, x1) in ((0.0, 0.8), (0.8, 1.45), (1.45, 1.61)):
+        for (y0, y1) in ((0.0, 0.05), (0.05, 0.15), (0.15, 0.6)):
+            m = (x[:, 0] >= x0) & (x[:, 0] < x1) & (x[:, 1] >= y0) & (x[:, 1] < y1)
+            if m.any():
+                print(f"  x {x0:.2f}-{x1:.2f} m, y {y0:.2f}-{y1:.2f} m: {m.sum():5d} particles, median {np.median(rms[m]):.3f}, "
+                      f"90th percentile {np.percentile(rms[m], 90):.3f}")
+    for i in np.argsort(rms)[::-1][:10]:
+        print(f"  particle {i}: {rms[i]:.3f} at ({x[i, 0]:.3f}, {x[i, 1]:.3f}) m, {np.linalg.norm(u[i]):.2f} m/s")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dx", type=float, default=0.005)
@@ -48,6 +76,7 @@ def main(argv=None):
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), metavar="KEY=VALUE",
                     help="one change each: a scene argument (shifting, wall_friction, ...) or a parameter "
                          "(relaxation_time, sound_speed, h_over_dx, marker_scale)")
+    ap.add_argument("--where", action="store_true", help="where the base run's pressure rings after t* START (no variants)")
     a = ap.parse_args(argv)
     parse = lambda kvs: {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
     scene_kw = {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.base)}
@@ -58,6 +87,9 @@ def main(argv=None):
     t0 = time.perf_counter()
     state, _ = jisph.simulate(solver, solver.init(params), params, int(math.ceil(START * T / solver.dt / chunk)) * chunk, chunk=chunk)
     print(f"base {scene_kw} {params_kw}: t* {float(state.t) / T:.2f} in {time.perf_counter() - t0:.0f} s", flush=True)
+    if a.where:
+        where(solver, state, params, T, P)
+        return
     n = int(math.ceil((END - float(state.t) / T) * T / solver.dt / chunk)) * chunk
     print(f"{'variant':28s} noise over t* {SETTLE}-{END}, sensors 1-4 (p*)")
     for v in ["base"] + a.variants:
