@@ -205,6 +205,8 @@ def main(argv=None):
         return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
 
     overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, "relaxation_time": RELAXATION_TIME, **parse(a.params)}, {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.scene)}
+    if not a.gate_speed >= 0:
+        ap.error(f"--gate-speed must be >= 0 m/s (0 removes the gate), got {a.gate_speed}")
     if a.realisations < 1:
         ap.error(f"--realisations must be at least 1, got {a.realisations}")
     if a.first_realisation < 0:

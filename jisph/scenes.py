@@ -168,6 +168,10 @@ def lobovsky_dam_break(
         raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")
     if water_height > 0.6:
         raise ValueError(f"lobovsky_dam_break: water_height {water_height} m does not fit the 0.6 m tank")
+    # 0 would keep the gate shut and a negative speed drive it through the floor; "no gate" is None
+    if gate_speed is not None and not (math.isfinite(gate_speed) and gate_speed > 0):
+        raise ValueError(f"lobovsky_dam_break: gate_speed must be a finite speed > 0 (m/s), got {gate_speed}; for no gate "
+                         f"write gate_speed = \"none\" in a scene file (None in Python)")
     L, Ht, B, res = 1.61, 0.6, 0.15, 0.6
     z = (B,) if dim == 3 else ()
     tank = Tank((0.0,) * dim, (L, Ht) + z, thickness=0.0)

@@ -101,6 +101,19 @@ def test_override_none_removes_the_gate():
     assert [b.name for b in spec.scene.bodies] == ["tank"]
 
 
+@pytest.mark.parametrize("speed", ["0", "-2"])
+def test_a_gate_speed_that_is_not_a_speed_is_refused_and_says_how_to_remove_the_gate(speed):
+    """0 kept the gate shut for the whole run and -2 slid it down through the floor, both silently."""
+    with pytest.raises(SceneFileError) as ei:
+        load_scene_file(LOBOVSKY, ["parameters.dx=0.04", f"parameters.gate_speed={speed}"])
+    msg = str(ei.value)
+    assert "lobovsky_H300_2d.toml" in msg and "gate_speed" in msg and "> 0" in msg and '"none"' in msg
+    with pytest.raises(ValueError, match="gate_speed must be a finite speed > 0"):  # the Python API alike
+        jisph.scenes.lobovsky_dam_break(dx=0.04, gate_speed=float(speed))
+    with pytest.raises(ValueError, match="None in Python"):
+        jisph.scenes.lobovsky_dam_break(dx=0.04, gate_speed=float("inf"))
+
+
 def test_effects_removed_added_and_set():
     spec = load_scene_file("hydrostatic", TINY + ["effects.particle_shifting=false", "effects.laminar_viscosity.nu=3e-6",
                                                   "effects.sps_turbulence.smagorinsky=0.1"])
