@@ -5,6 +5,8 @@ step. Arrays here are numpy (build time); the step converts what it needs to JAX
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -50,6 +52,14 @@ class Scene:
     sensors: tuple = ()
     grid_origin: tuple | None = None  # the regular grid of the wall particles (None: 0)
     info: dict = field(default_factory=dict)  # scene parameters, references (e.g. water depth)
+
+    def __post_init__(self):
+        # every builder's scene passes here: a zero or negative density ran (and failed at step 1 with
+        # non-finite values, or not at all)
+        for k in ("dx", "rho0"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"scene {self.name!r}: {k} must be a finite number > 0, got {v}")
 
     @property
     def n_fluid(self) -> int:

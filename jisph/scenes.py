@@ -21,7 +21,12 @@ def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, 
     ``turbulence``) if turbulence > 0, particle shifting if shifting > 0, particle collision (pairs
     closer than ``collision * dx`` are separated) if collision > 0, inelastic collision (approaching
     pairs closer than ``inelastic * dx`` collide, restitution 0.2) if inelastic > 0, the log-law wall
-    function (viscosity nu) if ``wall_friction``."""
+    function (viscosity nu) if ``wall_friction``. A negative or non-finite coefficient is refused (it
+    used to drop the effect without a word)."""
+    for k, v in (("nu", nu), ("shifting", shifting), ("collision", collision), ("inelastic", inelastic),
+                 ("turbulence", turbulence)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{k} must be a finite number >= 0 (0: no such effect), got {v}")
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
     if nu > 0:
         effs.append(fx.laminar_viscosity(nu))
