@@ -39,10 +39,11 @@ VARIANTS = ("relaxation_time=0.03", "relaxation_time=0.01", "relaxation_time=0.0
             "shifting=0.1", "shifting=0.3", "sound_speed=30", "sound_speed=inf")
 
 
-def build(dx, scene_kw, params_kw):
+def build(dx, scene_kw, params_kw, config_kw=None):
     scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3, gate_speed=4.53, **scene_kw)
     params = jisph.default_params(scene, **params_kw)
-    return scene, params, jisph.make_solver(scene, jisph.Config(h_over_dx_max=1.4), params)
+    config = jisph.Config(h_over_dx_max=1.4).updated(config_kw or {})
+    return scene, params, jisph.make_solver(scene, config, params)
 
 
 def where(solver, state, params, T, P, span=0.3, k=15):
@@ -74,8 +75,8 @@ def main(argv=None):
     ap.add_argument("--base", nargs="*", default=[], metavar="KEY=VALUE", help="scene arguments of the base run")
     ap.add_argument("--base-params", nargs="*", default=[], metavar="KEY=VALUE", help="parameters of the base run")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), metavar="KEY=VALUE",
-                    help="one change each: a scene argument (shifting, wall_friction, ...) or a parameter "
-                         "(relaxation_time, sound_speed, h_over_dx, marker_scale)")
+                    help="one change each: a scene argument (shifting, wall_friction, ...), a parameter "
+                         "(relaxation_time, sound_speed, h_over_dx, marker_scale) or config.KEY (config.ppe.tol=1e-7)")
     ap.add_argument("--where", action="store_true", help="where the base run's pressure rings after t* START (no variants)")
     a = ap.parse_args(argv)
     parse = lambda kvs: {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
@@ -93,11 +94,14 @@ def main(argv=None):
     n = int(math.ceil((END - float(state.t) / T) * T / solver.dt / chunk)) * chunk
     print(f"{'variant':28s} noise over t* {SETTLE}-{END}, sensors 1-4 (p*)")
     for v in ["base"] + a.variants:
-        s_kw, p_kw = dict(scene_kw), dict(params_kw)
+        s_kw, p_kw, c_kw = dict(scene_kw), dict(params_kw), {}
         if v != "base":
             (k, val), = parse([v]).items()
-            (p_kw if k in ("relaxation_time", "sound_speed", "h_over_dx", "marker_scale") else s_kw)[k] = val
-        _, prm, sv = build(a.dx, s_kw, p_kw)
+            if k.startswith("config."):
+                c_kw[k[len("config."):]] = val
+            else:
+                (p_kw if k in ("relaxation_time", "sound_speed", "h_over_dx", "marker_scale") else s_kw)[k] = val
+        _, prm, sv = build(a.dx, s_kw, p_kw, c_kw)
         t0 = time.perf_counter()
         _, hist = jisph.simulate(sv, sv.reallocate(state, prm, extra_capacity=16), prm, n, chunk=chunk)
         t, p = hist.array("t") / T, hist.array("sensors") / P
