@@ -42,6 +42,7 @@ import json
 import math
 import os
 import time
+import tomllib
 
 import numpy as np
 
@@ -172,6 +173,11 @@ def sensor_metrics(names, t_star, p_star, exp, t_hi, t_window_end=7.0):
     return out
 
 
+def parse(kvs):
+    """KEY=VALUE command-line pairs as a dict, each value read as TOML."""
+    return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dx", type=float, default=0.005)
@@ -199,11 +205,6 @@ def main(argv=None):
     jisph.enable_compilation_cache()  # a repeated run loads its compiled step (JISPH_COMPILATION_CACHE=off: not)
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
-    import tomllib
-
-    def parse(kvs):
-        return {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
-
     overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, "relaxation_time": RELAXATION_TIME, **parse(a.params)}, {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.scene)}
     if not a.gate_speed >= 0:
         ap.error(f"--gate-speed must be >= 0 m/s (0 removes the gate), got {a.gate_speed}")

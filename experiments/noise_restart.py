@@ -25,14 +25,13 @@ import math
 import os
 import sys
 import time
-import tomllib
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from lobovsky import NOISE, RELAXATION_TIME, SHIFTING, SOUND_SPEED, WALL_FRICTION  # noqa: E402
+from lobovsky import NOISE, RELAXATION_TIME, SHIFTING, SOUND_SPEED, WALL_FRICTION, parse  # noqa: E402
 
 START, SETTLE, END = 3.0, 3.5, 4.5  # t*
 VARIANTS = ("relaxation_time=0.03", "relaxation_time=0.01", "relaxation_time=0.005", "relaxation_time=0.0015",
@@ -54,9 +53,8 @@ def where(solver, state, params, T, P, span=0.3, k=15):
     for _ in range(int(span * T / solver.dt)):
         state, _ = step(state, params)
         xs.append(np.asarray(state.x)), us.append(np.asarray(state.u)), ps.append(np.asarray(state.p) / P)
-    p = np.array(ps)
-    c = np.cumsum(np.pad(p, ((k + 1, k), (0, 0)), mode="edge"), 0)
-    rms = np.sqrt(np.mean((p - (c[2 * k + 1:] - c[:-2 * k - 1]) / (2 * k + 1)) ** 2, 0))
+    p, t = np.array(ps), np.arange(len(ps), dtype=float)  # t in steps: a window of 2k + 1 samples
+    rms = np.sqrt(np.mean((p - np.stack([traces.smooth(t, q, 2 * k) for q in p.T], 1)) ** 2, 0))
     x, u = xs[len(xs) // 2], us[len(us) // 2]
     print(f"pressure minus its {2 * k + 1}-step moving average, RMS over t* {float(state.t) / T - span:.2f}-{float(state.t) / T:.2f} (p*):")
     for (x0, x1) in ((0.0, 0.8), (0.8, 1.45), (1.45, 1.61)):
@@ -79,7 +77,6 @@ def main(argv=None):
                          "(relaxation_time, sound_speed, h_over_dx, marker_scale) or config.KEY (config.ppe.tol=1e-7)")
     ap.add_argument("--where", action="store_true", help="where the base run's pressure rings after t* START (no variants)")
     a = ap.parse_args(argv)
-    parse = lambda kvs: {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in kvs)}
     scene_kw = {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.base)}
     params_kw = {"sound_speed": SOUND_SPEED, "relaxation_time": RELAXATION_TIME, **parse(a.base_params)}
     jisph.enable_compilation_cache()
