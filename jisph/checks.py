@@ -8,6 +8,39 @@ import numpy as np
 
 from .config import CFL_LIMIT, H_OVER_DX_RANGE, time_step
 from .geometry import thin_solid_spots
+from .validate import RANGES, JisphWarning, advise, check
+
+
+def _concrete(v):
+    """A float of a concrete value, None for a tracer (make_solver under jit: nothing to check)."""
+    try:
+        return float(v)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return None
+
+
+SOUND_SPEED_MACH = 0.1  # U / c above this: density variations above 1 % (Mach^2)
+
+
+def check_params(params, scene):
+    """The traced parameters' values against ``jisph.validate.RANGES`` (refused outside the allowed
+    range, a warning outside the verified one); h_over_dx is ``check_h_over_dx``'s."""
+    for k in ("marker_scale", "relaxation_time", "sound_speed"):
+        v = _concrete(getattr(params, k))
+        if v is not None:
+            check(f"params.{k}", v)
+            advise(f"params.{k}", v, stacklevel=4)
+    c = _concrete(params.sound_speed)
+    if c is not None and c < float("inf") and scene.velocity_scale > SOUND_SPEED_MACH * c:
+        warnings.warn(f"params.sound_speed = {c:g} m/s is below {1 / SOUND_SPEED_MACH:g} x the scene's velocity scale "
+                      f"({scene.velocity_scale:.3g} m/s): density variations above {100 * SOUND_SPEED_MACH**2:g} % "
+                      f"(the Lobovsky runs use 60 m/s, 14 x theirs; inf is incompressible)", JisphWarning, stacklevel=3)
+    for name, prm in (params.effects or {}).items():
+        for k, v in prm.items():
+            key = f"effects.{name}.{k}"
+            val = _concrete(v)
+            if key in RANGES and val is not None:
+                check(key, val)
 
 
 def check_dtype(config):
@@ -71,6 +104,6 @@ def check_thin_solids(scene, walls, dx, support, h_over_dx_max):
                 f"{1000 * needed:.1f} mm thick, use dx <= {th[k] / (support * h_over_dx_max - 0.5):.4g} m, or lower "
                 f"Config.h_over_dx_max")
         warnings.warn(f"{what}: the kernel reaches through it there (a thin feature; accepted below "
-                      f"{100 * THIN_SOLID_MAX_FRACTION:.0f} % of a body's surface)", stacklevel=3)
+                      f"{100 * THIN_SOLID_MAX_FRACTION:.0f} % of a body's surface)", JisphWarning, stacklevel=3)
 
 

@@ -33,6 +33,10 @@ EXAMPLES = """examples:
 """
 
 
+DATA_HELP = ("the data folder, holding lobovsky2014_H300/ and stanford_bunny/ (default $JISPH_DATA, else ../shared/data "
+             "beside a source checkout)")
+
+
 def _parser():
     ap = argparse.ArgumentParser(prog="jisph", description="Differentiable incompressible SPH: run scenes, list them, "
                                  "plot runs.", epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -46,11 +50,11 @@ def _parser():
     r.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
     r.add_argument("--resume", metavar="DIR", default=None,
                    help="continue the stopped run in DIR from its last checkpoint (no SCENE_OR_FILE; its scene.toml is used)")
+    r.add_argument("--data", metavar="DATA_DIR", default=None, help=DATA_HELP)
     sub.add_parser("scenes", help="list the scenes, their parameters, the Config fields and the effects")
     p = sub.add_parser("plot", help="write sensors.png and snapshots.png for a run directory")
     p.add_argument("run_dir", metavar="DIR")
-    p.add_argument("--data", metavar="DATA_DIR", default=None,
-                   help="directory holding lobovsky2014_H300/ (default ../shared/data)")
+    p.add_argument("--data", metavar="DATA_DIR", default=None, help=DATA_HELP)
     c = sub.add_parser("calibrate", help="fit parameters of a scene file to measured sensor traces",
                        description="Fit continuous parameters (h_over_dx, marker_scale, relaxation_time, sound_speed, "
                        "effects.NAME.PARAM) of a scene file to sensor data by gradients through the run (optax).")
@@ -96,17 +100,23 @@ def cmd_calibrate(a):
 
     from . import calibrate as cal
     from .scenefile import build, dump_toml, load_scene_file
+    from .validate import check_out_dir
 
     err = sys.stderr
     say = (lambda *m: None) if a.quiet else (lambda *m: print(*m, file=err, flush=True))
+    out = a.out or os.path.join("runs", "calibrate-" + time.strftime("%Y%m%d-%H%M%S"))
     try:
+        for opt, v, ok, rng in (("--lr", a.lr, a.lr > 0, "> 0"), ("--width", a.width, a.width > 0, "> 0"),
+                                ("--max-shift", a.max_shift, a.max_shift >= 0, ">= 0"),
+                                ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
+            if not (ok and np.isfinite(v)):
+                raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
+        check_out_dir(out)
         spec = load_scene_file(a.scene, a.overrides)
         fit = _parse_fit(a.fit, spec.config.h_over_dx_max)
         solver, params = build(spec)
         data = cal.load_sensor_data(a.data, spec.scene, a.units)
         cal.check_bounds(params, fit, spec.config.h_over_dx_max)
-        if a.iterations < 0:
-            raise ValueError("--iterations must be >= 0")
         n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
         chunk = cal.checkpoint_chunk(n_steps)
         T, _ = cal.scales(spec.scene)
@@ -123,6 +133,10 @@ def cmd_calibrate(a):
                     t0, t1 = (float(v) for v in rng.split(":"))
                 except ValueError:
                     raise ValueError(f"--window {w!r}: expected SENSOR=T0:T1") from None
+                if not t0 < t1:
+                    raise ValueError(f"--window {w!r}: T0 must be below T1 (units of the time scale)")
+                if name not in data:
+                    raise ValueError(f"--window {w!r}: no data for sensor {name!r}; the data have {', '.join(data)}")
                 wins.setdefault(name, []).append((t0, t1))
             if not wins:
                 raise ValueError("--loss impact needs --window SENSOR=T0:T1 (one per impact)")
@@ -131,7 +145,6 @@ def cmd_calibrate(a):
     except ValueError as e:
         print(f"jisph calibrate: error: {e}", file=err)
         return 2
-    out = a.out or os.path.join("runs", "calibrate-" + time.strftime("%Y%m%d-%H%M%S"))
     os.makedirs(out, exist_ok=True)
     opt = optax.lbfgs() if a.optimizer == "lbfgs" else optax.adam(a.lr)
     say(f"jisph calibrate: {spec.source}: {n_steps} steps (dt {solver.dt:.4g} s, checkpoint chunks of {chunk}), "
@@ -140,6 +153,10 @@ def cmd_calibrate(a):
     t0 = time.perf_counter()
 
     def progress(k, val, prm, grad):
+        if k == 0 and all(float(g) == 0.0 for g in grad.values()):
+            say("jisph calibrate: warning: the gradient is exactly 0 at the start: the loss does not depend on the "
+                "fitted parameters (an impact window that holds no simulated impact, or a run that ends before the "
+                "data's impacts); the fit will not move")
         say(f"  iteration {k:3d}  loss {val:.5g}  " + "  ".join(f"{n} {v:.5g} (d/d {grad[n]:+.3g})" for n, v in prm.items())
             + f"  [{time.perf_counter() - t0:.0f} s]")
 
@@ -321,8 +338,33 @@ def cmd_plot(a):
     return 0
 
 
+def _show_jisph_warnings():
+    """JisphWarnings as one line each, ``jisph: warning: ...`` (not Python's file:line form)."""
+    import warnings
+
+    from .validate import JisphWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, JisphWarning):
+            print(f"jisph: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+
+
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
+    _show_jisph_warnings()
+    if getattr(a, "data", None) is not None and a.command in ("run", "plot"):
+        if not os.path.isdir(a.data):
+            print(f"jisph {a.command}: error: --data {a.data}: no such directory", file=sys.stderr)
+            return 2
+        from .reference import ENV
+
+        os.environ[ENV] = os.path.abspath(a.data)  # the scene builders (the bunny's mesh) and the plots read it
     if a.command in ("run", "calibrate"):
         from .run import enable_compilation_cache
 

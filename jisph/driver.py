@@ -38,6 +38,7 @@ import numpy as np
 from . import io
 from .run import History, RunFailed, simulate
 from .scenefile import RunSpec, build
+from .validate import InputError, available_memory, check_out_dir, collected
 
 CHECKPOINT = "checkpoint.npz"
 MAX_CHUNK = 200  # steps
@@ -90,24 +91,27 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.log_every = log_every
-        self.first = None  # (step, elapsed) after the first chunk (it includes the compilation)
+        self.first = None  # (step, elapsed) after the first chunk (it includes the compilation; rates start after it)
         self.last_print = -math.inf
         self.width = 0
         self.line = ""
 
     def __call__(self, state, diag, elapsed):
         step, t = int(state.step), float(state.t)
+        cg = float(np.mean(np.asarray(diag.cg_iterations)))
+        head = f"t = {t:.4f} s / {self.end_time:.4g} s ({100 * t / self.end_time:5.1f} %)  "
         if self.first is None or step <= self.first[0]:
+            # the first chunk includes the compilation: its rate would put the ETA far off (14-21 min
+            # said for runs that took 15-25 s), so the rate and the ETA start with the second chunk
             self.first = (step, elapsed)
-            rate = (step - self.start_step) / elapsed if elapsed > 0 else float("nan")
+            self.line = (head + f"first chunk (compiling) {elapsed:.1f} s  CG {cg:5.1f} it/step  ETA after the next "
+                         f"chunk  [{_hms(elapsed)} elapsed]")
         else:
             s0, e0 = self.first
             rate = (step - s0) / (elapsed - e0) if elapsed > e0 else float("nan")
-        cg = float(np.mean(np.asarray(diag.cg_iterations)))
-        eta = (self.n_steps - step) / rate if rate > 0 else float("nan")
-        self.line = (f"t = {t:.4f} s / {self.end_time:.4g} s ({100 * t / self.end_time:5.1f} %)  "
-                     f"{rate:7.1f} steps/s  CG {cg:5.1f} it/step  ETA {_hms(max(eta, 0.0))}  "
-                     f"[{_hms(elapsed)} elapsed]")
+            eta = (self.n_steps - step) / rate if rate > 0 else float("nan")
+            self.line = head + (f"{rate:7.1f} steps/s  CG {cg:5.1f} it/step  ETA {_hms(max(eta, 0.0))}  "
+                                f"[{_hms(elapsed)} elapsed]")
         if self.tty:
             self.stream.write("\r" + self.line.ljust(self.width))
             self.width = len(self.line)
@@ -298,10 +302,32 @@ def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=No
     callable ``(state, diag, elapsed)`` passed to ``simulate``. Raises ``RunFailed`` (after writing
     what the run had; ``err.out_dir`` says where)."""
     out_dir = out_dir or default_out_dir(spec)
-    os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, SCENE_COPY), "w", encoding="utf-8") as f:
-        f.write(spec.effective_toml())
-    return _run(spec, out_dir, progress, stream)
+    check_out_dir(out_dir)
+    built = prepare(spec)  # a value the solver refuses leaves no output folder behind
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, SCENE_COPY), "w", encoding="utf-8") as f:
+            f.write(spec.effective_toml())
+    except OSError as e:
+        raise InputError("--out", f"{out_dir}: cannot be written: {e.strerror}") from None
+    return _run(spec, out_dir, progress, stream, built=built)
+
+
+HISTORY_BYTES_PER_STEP = 8 * 12  # the per-step diagnostics simulate keeps (t, CG iterations, residual, ...)
+
+
+def prepare(spec: RunSpec):
+    """``(solver, params, warnings, layout)``: the solver built (everything make_solver refuses is refused
+    here, its JisphWarnings collected) and the run's chunks, the step count checked against memory."""
+    with collected() as msgs:
+        solver, params = build(spec)
+    n_steps, chunk, snapshot_every = choose_chunks(solver.dt, spec.end_time, spec.output_interval)
+    need = n_steps * (HISTORY_BYTES_PER_STEP + 8 * len(spec.scene.sensors))
+    if need > available_memory() // 4:
+        raise InputError("end_time", f"{spec.end_time:g} s is {n_steps:.3g} steps of dt = {solver.dt:.3g} s, whose "
+                         f"per-step history alone needs {need / 2**30:.3g} GiB (this machine has "
+                         f"{available_memory() / 2**30:.3g} GiB); run shorter pieces or a larger dx")
+    return solver, params, msgs, (n_steps, chunk, snapshot_every)
 
 
 def resume_run(out_dir: str, progress=True, stream=None) -> RunResult:
@@ -318,9 +344,8 @@ def resume_run(out_dir: str, progress=True, stream=None) -> RunResult:
     return _run(spec, out_dir, progress, stream, resume_from=ck)
 
 
-def _run(spec, out_dir, progress, stream, resume_from=None):
-    solver, params = build(spec)
-    n_steps, chunk, snapshot_every = choose_chunks(solver.dt, spec.end_time, spec.output_interval)
+def _run(spec, out_dir, progress, stream, resume_from=None, built=None):
+    solver, params, build_warnings, (n_steps, chunk, snapshot_every) = built or prepare(spec)
     total = -(-n_steps // chunk) * chunk  # whole chunks (the end time is passed by less than one): one compilation
     layout = dict(total_steps=total, chunk=chunk, snapshot_every=snapshot_every)
     state0 = solver.init(params)
@@ -342,6 +367,8 @@ def _run(spec, out_dir, progress, stream, resume_from=None):
             f"particles, dt = {solver.dt:.4g} s, {total} steps in chunks of {chunk} (the first one compiles), "
             f"a snapshot every {snapshot_every} chunk(s); output in {out_dir}"
             + (f"; resumed at step {done} (t = {float(state0.t):.4g} s)" if resume_from else "") + "\n")
+        for w in build_warnings:
+            printer.stream.write(f"warning: {w}\n")
         printer.stream.flush()
     else:
         cb = progress or None
@@ -349,6 +376,8 @@ def _run(spec, out_dir, progress, stream, resume_from=None):
     def checkpoint(state, hist):
         save_checkpoint(ck_path, state, _merge(before, hist), layout)
 
+    if resume_from is None:
+        before.warnings = list(spec.warnings) + list(build_warnings)  # into the metadata with the run's own
     try:
         state, hist = simulate(solver, state0, params, total - done, chunk=chunk, snapshot_every=snapshot_every,
                                progress=cb, speed_limit=spec.speed_limit, checkpoint=checkpoint)

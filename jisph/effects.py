@@ -10,11 +10,13 @@ things like the wall velocity lazily, only if some effect asks for them.
 """
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 
 from . import operators as ops
+from .validate import InputError, advise, check
 
 
 
@@ -29,6 +31,8 @@ class Effect(NamedTuple):
 def gravity(g=(0.0, -9.81)) -> Effect:
     """Uniform gravity g (m/s^2). Also enters the wall condition dp/dn = rho (g - a) . n."""
     g = tuple(float(v) for v in g)
+    if not all(math.isfinite(v) for v in g):
+        raise InputError("effects.gravity.g", f"must be finite numbers (m/s^2), got {list(g)}")
 
     def accelerate(ctx, _):
         return jnp.broadcast_to(jnp.asarray(g, ctx.dtype), ctx.u.shape)
@@ -39,6 +43,7 @@ def gravity(g=(0.0, -9.81)) -> Effect:
 def laminar_viscosity(nu: float = 1e-6) -> Effect:
     """nu lap u (Morris et al. 1997 form), kinematic viscosity nu in m^2/s; walls take the marker
     velocity (slip or no-slip, ``config.walls.velocity``)."""
+    nu = check("effects.laminar_viscosity.nu", nu)
 
     def accelerate(ctx, prm):
         return prm["nu"] * ctx.velocity_laplacian()
@@ -49,6 +54,8 @@ def laminar_viscosity(nu: float = 1e-6) -> Effect:
 def sps_turbulence(smagorinsky: float = 0.12) -> Effect:
     """Sub-particle-scale eddy viscosity nu_t = (C_s dx)^2 |S| (Smagorinsky; Gotoh et al. 2001), added
     to the Laplacian of u. |S| = sqrt(2 S:S) from the renormalised velocity gradient."""
+    smagorinsky = check("effects.sps_turbulence.smagorinsky", smagorinsky)
+    advise("effects.sps_turbulence.smagorinsky", smagorinsky)
 
     def accelerate(ctx, prm):
         grad_u = ctx.velocity_gradient()  # (n, dim, dim)
@@ -66,6 +73,9 @@ def particle_shifting(coefficient: float = 0.05, max_shift: float = 0.1) -> Effe
     At and next to the free surface only the tangential part is kept (the normal from the fluid
     concentration gradient), so the surface is not smeared outward. |dr| is capped at max_shift * dx.
     """
+    coefficient = check("effects.particle_shifting.coefficient", coefficient)
+    max_shift = check("effects.particle_shifting.max_shift", max_shift)
+    advise("effects.particle_shifting.coefficient", coefficient)
 
     def shift(ctx, prm, x_new):
         grad_c = ctx.concentration_gradient()
@@ -92,6 +102,7 @@ def particle_collision(min_distance: float = 0.5) -> Effect:
     drew megapascals from the density-invariance source. A pair at (almost) the same point separates
     along a direction hashed from its two indices (antisymmetric, so momentum-like sums stay zero).
     """
+    min_distance = check("effects.particle_collision.min_distance", min_distance)
 
     def shift(ctx, prm, x_new):
         n, dim = x_new.shape
@@ -138,6 +149,8 @@ def inelastic_collision(distance: float = 0.8, restitution: float = 0.2, surface
     by 72 J/m by t* = 7.3 (27 % of the initial potential energy) without the collision; with it, it
     fell by 23 J/m (surface pairs) or 25 J/m (all pairs).
     """
+    distance = check("effects.inelastic_collision.distance", distance)
+    restitution = check("effects.inelastic_collision.restitution", restitution)
 
     def accelerate(ctx, prm):
         n = ctx.u.shape[0]
@@ -177,9 +190,8 @@ def wall_friction(nu: float = 8.9e-7, kappa: float = 0.41, roughness: float = 9.
     0.1 the raw traces' noise rose from 0.07 to 0.26 p*, which 0.003 s and 0.15 bring to 0.025
     (docs/results.md, Lobovský 2-D).
     """
-    for k, v, lo in (("nu", nu, 0.0), ("kappa", kappa, 0.0), ("roughness", roughness, 1.0)):
-        if not float(v) > lo:
-            raise ValueError(f"wall_friction: {k} must be > {lo:g}, got {v}")
+    nu, kappa, roughness = (check(f"effects.wall_friction.{k}", v) for k, v in
+                            (("nu", nu), ("kappa", kappa), ("roughness", roughness)))
     y_plus_lam = 11.2
 
     def accelerate(ctx, prm):

@@ -16,6 +16,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from .validate import check_lattice
+
 
 def _unit(v, eps=1e-300):
     n = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -252,11 +254,13 @@ def lattice(lo, hi, dx, origin=None):
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     origin = np.zeros_like(lo) if origin is None else np.asarray(origin, float)
-    axes = []
+    ks = []
     for a in range(len(lo)):
         k0 = np.ceil((lo[a] - origin[a]) / dx - 0.5 - 1e-9)
         k1 = np.floor((hi[a] - origin[a]) / dx - 0.5 + 1e-9)
-        axes.append(origin[a] + (np.arange(k0, k1 + 1) + 0.5) * dx)
+        ks.append((k0, k1))
+    check_lattice(float(np.prod([max(k1 - k0 + 1, 0.0) for k0, k1 in ks])), len(lo), dx)  # before numpy allocates it
+    axes = [origin[a] + (np.arange(k0, k1 + 1) + 0.5) * dx for a, (k0, k1) in enumerate(ks)]
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([m.ravel() for m in mesh], axis=-1)
 

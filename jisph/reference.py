@@ -1,4 +1,9 @@
-"""Experimental reference data (read from a directory the user passes; by default ../shared/data).
+"""Experimental reference data and the data folder (Lobovský traces, the bunny mesh).
+
+The data folder is, in this order: the directory passed (``--data DIR`` of the ``jisph`` command, the
+``data_dir`` arguments here), the environment variable ``JISPH_DATA``, and for a source checkout
+its development default ``../shared/data`` beside the repository. ``find_data`` says where it looked
+when a file is missing.
 
 ``load_lobovsky(data_dir)`` reads the Lobovský et al. (2014) H = 300 mm traces: single run 5 for
 sensors 2 and 4, and the 2.5 / 50 / 97.5 % percentile band of sensor 2 over the repeated runs. Times
@@ -10,17 +15,39 @@ import os
 
 import numpy as np
 
+ENV = "JISPH_DATA"
 
-def default_data_dir() -> str:
-    """../shared/data relative to the repository (where tests and experiments find it)."""
+
+def _dev_default() -> str:
     here = os.path.dirname(os.path.abspath(__file__))
     return os.path.normpath(os.path.join(here, "..", "..", "shared", "data"))
 
 
+def default_data_dir() -> str:
+    """``$JISPH_DATA`` if set, else the development default ../shared/data beside the source checkout."""
+    return os.environ.get(ENV) or _dev_default()
+
+
+def find_data(relative: str, data_dir: str | None = None) -> str:
+    """The path of ``relative`` in the data folder; FileNotFoundError naming every place looked in."""
+    places = []
+    if data_dir:
+        places.append((data_dir, "the directory passed (--data)"))
+    elif os.environ.get(ENV):
+        places.append((os.environ[ENV], f"${ENV}"))
+    else:
+        places.append((_dev_default(), "the development default beside the source checkout"))
+    for d, _ in places:
+        p = os.path.join(d, relative)
+        if os.path.exists(p):
+            return p
+    looked = "; ".join(f"{os.path.join(d, relative)} ({why})" for d, why in places)
+    raise FileNotFoundError(f"data file {relative!r} not found: looked in {looked}. Pass --data DIR or set {ENV}=DIR "
+                            f"to the folder holding lobovsky2014_H300/ and stanford_bunny/")
+
+
 def load_lobovsky(data_dir: str | None = None) -> dict:
-    d = os.path.join(data_dir or default_data_dir(), "lobovsky2014_H300")
-    if not os.path.isdir(d):
-        raise FileNotFoundError(f"Lobovsky data not found: {d} (pass the directory holding lobovsky2014_H300/)")
+    d = find_data("lobovsky2014_H300", data_dir)
     out = {}
     for k in (2, 4):
         a = np.loadtxt(os.path.join(d, f"sensor{k}_run5.dat"), comments="#")

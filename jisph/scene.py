@@ -5,8 +5,6 @@ step. Arrays here are numpy (build time); the step converts what it needs to JAX
 """
 from __future__ import annotations
 
-import math
-
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -14,6 +12,7 @@ import numpy as np
 
 from .effects import Effect
 from .geometry import Shape
+from .validate import check
 
 
 @dataclass(frozen=True)
@@ -57,9 +56,7 @@ class Scene:
         # every builder's scene passes here: a zero or negative density ran (and failed at step 1 with
         # non-finite values, or not at all)
         for k in ("dx", "rho0"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"scene {self.name!r}: {k} must be a finite number > 0, got {v}")
+            check(k, getattr(self, k), who=f"scene {self.name!r}")
 
     @property
     def n_fluid(self) -> int:

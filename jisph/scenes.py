@@ -10,23 +10,23 @@ import jax.numpy as jnp
 
 from .geometry import Box, Polygon, Sphere, Tank, fluid_clearance, lattice
 from .scene import Body, Scene, Sensor
+from .validate import InputError, Range, check
 
 G = 9.81
 RHO_WATER = 997.0
 
 
-def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, inelastic: float = 0.0,
+def water_effects(dim: int, nu: float = 1e-6, shifting: float = 0.05, collision: float = 0.5, inelastic: float = 0.8,
                   turbulence: float = 0.0, wall_friction: bool = False) -> list:
-    """Gravity (y down), laminar viscosity if nu > 0, SPS turbulence (Smagorinsky constant
-    ``turbulence``) if turbulence > 0, particle shifting if shifting > 0, particle collision (pairs
-    closer than ``collision * dx`` are separated) if collision > 0, inelastic collision (approaching
-    pairs closer than ``inelastic * dx`` collide, restitution 0.2) if inelastic > 0, the log-law wall
-    function (viscosity nu) if ``wall_friction``. A negative or non-finite coefficient is refused (it
-    used to drop the effect without a word)."""
+    """The effects of the library's water scenes: gravity (y down), laminar viscosity if nu > 0, SPS
+    turbulence (Smagorinsky constant ``turbulence``) if turbulence > 0, particle shifting if shifting > 0,
+    particle collision (pairs closer than ``collision * dx`` are separated) if collision > 0, inelastic
+    collision (approaching pairs closer than ``inelastic * dx`` collide, restitution 0.2) if
+    inelastic > 0, the log-law wall function (viscosity nu) if ``wall_friction``. The defaults are the
+    library scenes' own. A negative or non-finite coefficient is refused, naming the argument."""
     for k, v in (("nu", nu), ("shifting", shifting), ("collision", collision), ("inelastic", inelastic),
                  ("turbulence", turbulence)):
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{k} must be a finite number >= 0 (0: no such effect), got {v}")
+        check(k, v, Range(0.0, math.inf, hi_open=True), who="water_effects")
     effs = [fx.gravity((0.0, -G) + ((0.0,) if dim == 3 else ()))]
     if nu > 0:
         effs.append(fx.laminar_viscosity(nu))
@@ -43,12 +43,34 @@ def water_effects(dim: int, nu: float, shifting: float, collision: float = 0.0, 
     return effs
 
 
-def _fill(shapes, lo, hi, dx, clearance=0.5):
-    """Fluid particles on the lattice aligned with ``lo`` inside [lo, hi], at least clearance*dx from
-    every solid."""
+def fill(shapes, lo, hi, dx, clearance=0.5, allow_empty=False) -> np.ndarray:
+    """Fluid positions (n, dim) on the lattice aligned with ``lo`` inside the box [lo, hi] (m), at least
+    ``clearance * dx`` from every solid of ``shapes``. An empty fill is refused (the box lies inside a
+    solid or is thinner than dx) unless ``allow_empty``."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     pts = lattice(lo, hi, dx, origin=lo)
     ok = fluid_clearance(shapes, pts) >= clearance * dx * (1 - 1e-6)
+    if not ok.any() and not allow_empty:
+        raise ValueError(f"fill: the region {lo.tolist()} .. {hi.tolist()} m holds no fluid particle at dx = {dx:g} m "
+                         f"(it lies inside a solid, or is thinner than dx)")
     return pts[ok]
+
+
+def water_at_rest(shapes, lo, hi, dx, rho0: float = RHO_WATER, g: float = G, surface: float | None = None):
+    """``(x, u, p)``: water at rest filling the box [lo, hi] outside the solids (``fill``), with the
+    hydrostatic pressure rho0 g (surface - y) below the free surface at height ``surface`` (default
+    hi[1], the box's top). For a user's scene builder, with ``water_effects`` and ``wall_sensor``."""
+    x = fill(shapes, lo, hi, dx)
+    top = float(np.asarray(hi, float)[1]) if surface is None else float(surface)
+    return x, np.zeros_like(x), rho0 * g * (top - x[:, 1])
+
+
+def wall_sensor(shape, point, name: str, face: float = 0.0) -> Sensor:
+    """A pressure sensor on the surface of ``shape`` (a ``jisph.geometry`` shape or mesh solid) at the
+    surface point closest to ``point`` (m), facing the fluid (the shape's own normal there)."""
+    q = np.asarray(point, float)[None, :]
+    phi, n = shape.distance(q)
+    return Sensor(name, tuple((q - phi[:, None] * n)[0].tolist()), tuple(n[0].tolist()), float(face))
 
 
 def hydrostatic_tank(
@@ -78,6 +100,13 @@ def hydrostatic_tank(
         raise ValueError(f"hydrostatic_tank: dx, depth and width must be positive (got {dx}, {depth}, {width})")
     if depth < 4 * dx or width < 4 * dx:
         raise ValueError("hydrostatic_tank: the water must be at least 4 dx deep and wide")
+    # offsets of a whole dx or more are the same walls on the grid again; a slope above 90 deg overhangs
+    check("offset", offset, Range(0.0, 1.0, hi_open=True, unit="dx"), who="hydrostatic_tank")
+    if slope_deg is not None:
+        check("slope_deg", slope_deg, Range(0.0, 90.0, lo_open=True, unit="deg from the horizontal; 90: vertical"),
+              who="hydrostatic_tank")
+    if dim == 3:
+        check("breadth", breadth, Range(4 * dx, math.inf, hi_open=True, unit="m (at least 4 dx)"), who="hydrostatic_tank")
     height = depth + max(0.1, 5 * dx)
     o = offset * dx
     if slope_deg is not None:
@@ -108,7 +137,7 @@ def hydrostatic_tank(
         shapes.append(MeshSolid(np.asarray(ball.vertices, float) + centre, np.asarray(ball.faces, int), name="sphere"))
     f_lo = np.array((o, o) + ((o,) if dim == 3 else ()))
     f_hi = np.array((x_hi, o + depth) + ((breadth + o,) if dim == 3 else ()))
-    x = _fill(shapes, f_lo, f_hi, dx)
+    x = fill(shapes, f_lo, f_hi, dx)
     y_top = o + depth
     p = rho0 * G * (y_top - x[:, 1])
     # the depth this much water has once it fills the tank (the lattice leaves gaps along a slope)
@@ -190,7 +219,7 @@ def lobovsky_dam_break(
         pad = (-layers * dx,) if dim == 3 else ()
         bodies.append(Body(Box((-layers * dx, Ht) + pad, (L + layers * dx, Ht + layers * dx) + tuple(B - q for q in pad)), "lid"))
     shapes = [b.shape for b in bodies]
-    x = _fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
+    x = fill(shapes, np.zeros(dim), np.array((res, water_height) + z), dx)
     p = rho0 * G * (water_height - x[:, 1])
     effs = water_effects(dim, nu, shifting, collision, inelastic, turbulence, wall_friction)
     zc = (0.5 * B,) if dim == 3 else ()
@@ -277,7 +306,7 @@ def obstacle_dam_break(
         half = math.sqrt(gap * (2.0 * radius - min(gap, radius)))
         bodies = bodies + (Body(Box((0.5 - half, -4 * dx), (0.5 + half, min(gap, radius))), "cusp fill"),)
     shapes = [b.shape for b in bodies]
-    x = _fill(shapes, np.zeros(2), np.array((column_width, water_height)), dx)
+    x = fill(shapes, np.zeros(2), np.array((column_width, water_height)), dx)
     p = rho0 * G * (water_height - x[:, 1])
     return Scene(
         name="obstacle", dim=2, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x), fluid_p=p, bodies=bodies,
@@ -321,7 +350,7 @@ def bunny_drop(
     """Seed paper §3.3: the Stanford bunny on the floor at the centre of a tank (``tank`` = length x
     height x breadth, m); water ``water_height`` deep held above it on two horizontal gates at
     ``gate_level`` that slide apart in -x and +x at ``gate_speed`` (m/s) from t = 0. ``mesh``: the bunny
-    file (default ../shared/data/stanford_bunny/bun_zipper_res3.ply), repaired and placed with its base
+    file (default stanford_bunny/bun_zipper_res3.ply of the data folder, ``jisph.reference``), repaired and placed with its base
     on the floor (jisph.mesh), pushed ``seat`` m into it: the shipped bunny's base is open and uneven
     (the rims of its holes lie 0-6 mm above its lowest vertex), and resting on its lowest vertex it
     left a sliver of "fluid" 2-7 mm thick under it, which no particle can fill but wall particles
@@ -336,15 +365,19 @@ def bunny_drop(
     import os
 
     from .mesh import load_mesh
-    from .reference import default_data_dir
+    from .reference import find_data
 
     if dx <= 0 or water_height <= 0 or gate_speed <= 0:
         raise ValueError("bunny_drop: dx, water_height and gate_speed must be positive")
+    if not (len(tank) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in tank)):
+        raise InputError("tank", f"must be three lengths > 0 (length x height x breadth, m), got {list(tank)}", "bunny_drop")
     L, Ht, B = (float(v) for v in tank)
+    check("bunny_scale", bunny_scale, Range(0.0, math.inf, lo_open=True, hi_open=True), who="bunny_drop")
+    check("gate_level", gate_level, Range(0.0, math.inf, lo_open=True, hi_open=True, unit="m"), who="bunny_drop")
     if gate_level + water_height > Ht - 2 * dx:
         raise ValueError(f"bunny_drop: the water (gate_level {gate_level} + water_height {water_height} m) must stay "
                          f"below the tank top ({Ht} m)")
-    path = mesh or os.path.join(default_data_dir(), "stanford_bunny", "bun_zipper_res3.ply")
+    path = mesh or find_data(os.path.join("stanford_bunny", "bun_zipper_res3.ply"))
     raw = load_mesh(path)
     lo, hi = raw.bounds()
     centre = np.array([0.5 * L, 0.0, 0.5 * B])
@@ -366,7 +399,7 @@ def bunny_drop(
               Body(left, "gate_left", gate_slide(gate_speed, travel, (-1.0, 0.0, 0.0))),
               Body(right, "gate_right", gate_slide(gate_speed, travel, (1.0, 0.0, 0.0))))
     shapes = [b.shape for b in bodies]
-    x = _fill(shapes, np.array([0.0, gate_level, 0.0]), np.array([L, gate_level + water_height, B]), dx)
+    x = fill(shapes, np.array([0.0, gate_level, 0.0]), np.array([L, gate_level + water_height, B]), dx)
     p = rho0 * G * (gate_level + water_height - x[:, 1])
     if lid:
         bodies = bodies + (Body(Box((-th, Ht, -th), (L + th, Ht + th, B + th)), "lid"),)
@@ -376,7 +409,7 @@ def bunny_drop(
         shapes = [b.shape for b in bodies]
         n_drop, level = len(x), dx
         while True:  # the lowest whole number of lattice layers that holds the drop's particles
-            x = _fill(shapes, np.zeros(3), np.array([L, level, B]), dx)
+            x = fill(shapes, np.zeros(3), np.array([L, level, B]), dx, allow_empty=True)
             if len(x) >= n_drop or level > Ht - 2 * dx:
                 break
             level += dx

@@ -30,7 +30,7 @@ import numpy as np
 from . import multigrid, packing, ppe, projection, surface as fs, walls as wl
 from . import operators as ops
 from .boundary import SolveInputs, get_boundary
-from .checks import check_dtype, check_h_over_dx, check_thin_solids, step_size
+from .checks import check_dtype, check_h_over_dx, check_params, check_thin_solids, step_size
 from .config import Config, H_OVER_DX_RANGE
 from .context import StepContext
 from .geometry import WallParticles, wall_particles
@@ -39,6 +39,7 @@ from .neighbors import make_neighbor_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
+from .validate import check_memory
 from .wall_guard import Guard, guard_reach
 
 
@@ -146,6 +147,8 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     check_dtype(config)
     params = params or default_params(scene, boundary=config.boundary)
     check_h_over_dx(params.h_over_dx, config)
+    check_params(params, scene)
+    check_memory(scene.n_fluid, 0, dim, dx, config)  # the walls are built next: refuse before that
     h0 = float(params.h_over_dx) * dx
 
     layers = config.wall_layers()

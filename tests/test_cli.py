@@ -137,11 +137,15 @@ def test_progress_line_rewrites_itself_on_a_terminal():
     assert "10.0 steps/s" in last and "ETA 0:00:08" in last  # 10 steps in the last second; 80 to go
 
 
-def test_progress_of_a_resumed_run_counts_only_its_own_steps():
+def test_progress_rates_start_after_the_first_chunk_which_compiles():
     stream = _io.StringIO()
     p = driver.Progress(end_time=1.0, dt=0.01, n_steps=100, stream=stream, start_step=60)
+    p.log_every = 0.0
     p(types.SimpleNamespace(step=70, t=0.7), types.SimpleNamespace(cg_iterations=np.array([10])), 5.0)
-    assert "2.0 steps/s" in stream.getvalue() and "ETA 0:00:15" in stream.getvalue()  # 10 steps in 5 s; 30 to go
+    first = stream.getvalue()
+    assert "steps/s" not in first and "ETA after the next chunk" in first  # its time is mostly the compilation
+    p(types.SimpleNamespace(step=80, t=0.8), types.SimpleNamespace(cg_iterations=np.array([10])), 10.0)
+    assert "2.0 steps/s" in stream.getvalue() and "ETA 0:00:10" in stream.getvalue()  # 10 steps in 5 s; 20 to go
 
 
 def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, capsys):

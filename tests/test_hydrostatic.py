@@ -37,11 +37,11 @@ def _disc_in_still_water(dx, config):
 
     from jisph.geometry import Sphere
     from jisph.scene import Body
-    from jisph.scenes import _fill
+    from jisph.scenes import fill
 
     base = jisph.scenes.hydrostatic_tank(dim=2, dx=dx, depth=0.22, width=0.5)
     bodies = base.bodies + (Body(Sphere((0.25, 0.09), 0.06), "disc"),)
-    x = _fill([b.shape for b in bodies], np.zeros(2), np.array([0.5, 0.22]), dx)
+    x = fill([b.shape for b in bodies], np.zeros(2), np.array([0.5, 0.22]), dx)
     top = x[:, 1].max() + 0.5 * dx
     scene = dataclasses.replace(base, bodies=bodies, fluid_x=x, fluid_u=np.zeros_like(x),
                                 fluid_p=base.rho0 * 9.81 * (top - x[:, 1]), sensors=())

@@ -221,10 +221,10 @@ ERRORS = [
     (['sensors=[{name = "a", position = [0.1, 0.0], normal = [0.0, 1.0], face = -1}]'], "sensors[0].face", ">= 0"),
     (["sensors=3"], "sensors", "array"),
     (["parameters.depth=0.01"], "parameters", "4 dx"),  # the builder's own check, re-raised
-    (["parameters.shifting=-0.1"], "parameters", "shifting must be a finite number >= 0"),  # was dropped silently
-    (["parameters.nu=-1e-6"], "parameters", "nu must be a finite number >= 0"),
-    (["parameters.rho0=-1000"], "parameters", "rho0 must be a finite number > 0"),  # ran
-    (["parameters.rho0=0"], "parameters", "rho0 must be a finite number > 0"),  # failed at step 1
+    (["parameters.shifting=-0.1"], "parameters.shifting", "must be in [0, inf)"),  # was dropped silently
+    (["parameters.nu=-1e-6"], "parameters.nu", "must be in [0, inf)"),
+    (["parameters.rho0=-1000"], "parameters.rho0", "must be in (0, inf)"),  # ran
+    (["parameters.rho0=0"], "parameters.rho0", "must be in (0, inf)"),  # failed at step 1
 ]
 
 
