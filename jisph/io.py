@@ -58,9 +58,17 @@ _STR = h5py.string_dtype(encoding="utf-8")
 # ----------------------------------------------------------------------------------------------- helpers
 
 def _git_revision() -> str:
-    """``git rev-parse HEAD`` in the current working directory, or "unknown"; never raises."""
+    """The git commit of the jisph source this package was imported from (``git rev-parse HEAD`` in
+    the package's own folder, when git tracks it there: a source checkout or an editable install), or
+    "unknown" (a regular install; ``jisph_version`` says which). Not the current directory's: a run
+    started from another repository recorded that one's commit. Never raises."""
+    here = os.path.dirname(os.path.abspath(__file__))
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+        tracked = subprocess.run(["git", "-C", here, "ls-files", "--error-unmatch", "__init__.py"],
+                                 capture_output=True, text=True, timeout=5, check=False)
+        if tracked.returncode != 0:  # e.g. site-packages inside some checkout's ignored .venv
+            return "unknown"
+        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
                              check=False)
     except (OSError, subprocess.SubprocessError, ValueError):
         return "unknown"

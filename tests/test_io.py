@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from jisph import __version__
+from jisph import io
 from jisph.io import read_run, read_sensors_csv, write_run
 
 
@@ -136,3 +137,21 @@ def test_read_run_not_a_jisph_file(tmp_path):
     text.write_text("not hdf5")
     with pytest.raises(ValueError, match="notes.h5"):
         read_run(text)
+
+
+def test_git_revision_is_the_packages_not_the_current_directorys(tmp_path, monkeypatch):
+    import subprocess
+
+    import jisph
+
+    pkg = os.path.dirname(jisph.__file__)
+    mine = subprocess.run(["git", "-C", pkg, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    other = tmp_path / "other"
+    other.mkdir()
+    git = ["git", "-C", str(other), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(git + ["init", "-q"], check=True)
+    subprocess.run(git + ["commit", "-q", "--allow-empty", "-m", "x"], check=True)
+    theirs = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    monkeypatch.chdir(other)
+    got = io._git_revision()
+    assert got != theirs and got == (mine or "unknown")
