@@ -49,6 +49,7 @@ import numpy as np
 import jisph
 from jisph import traces
 from jisph.geometry import body_clearance, inside_count, over_the_walls
+from jisph.plotting import CMAP, lobovsky_panel
 from jisph.reference import load_lobovsky
 
 THRESHOLD = 0.1  # p* that counts as the arrival of the first impact
@@ -297,16 +298,8 @@ def plot(out, scene, hist, t_star, p_star, names, exp, solver):
 
     show = [n for n in ("sensor2", "sensor4") if n in names]
     fig, axes = plt.subplots(len(show), 1, figsize=(9, 3.2 * len(show)), sharex=True)
-    for ax, name in zip(np.atleast_1d(axes), show):
-        k = names.index(name)
-        if exp is not None and name == "sensor2":
-            b = exp["sensor2_band"]
-            ax.fill_between(b["t"], b["lo"], b["hi"], color="0.85", label="experiment 2.5-97.5 %")
-        if exp is not None and name in exp:
-            ax.plot(exp[name]["t"], exp[name]["p"], "k-", lw=0.6, label="experiment, run 5")
-        ax.plot(t_star, traces.smooth(t_star, p_star[:, k], SMOOTH), "C3-", lw=1, label="jisph (smoothed 0.02 t*)")
-        ax.set_ylabel(f"{name} p*")
-        ax.set_ylim(-0.2, 3.0)
+    for ax, name in zip(np.atleast_1d(axes), show):  # the figure of `jisph plot`: band, run 5, raw + smoothed, peaks marked
+        lobovsky_panel(ax, t_star, p_star[:, names.index(name)], name, exp)
         ax.legend(loc="upper left", fontsize=8)
     np.atleast_1d(axes)[-1].set_xlabel("t* = t sqrt(g/H)")
     fig.tight_layout()
@@ -322,12 +315,15 @@ def plot(out, scene, hist, t_star, p_star, names, exp, solver):
             keep = np.abs(x[:, 2] - 0.075) < scene.dx
             x, p = x[keep], p[keep]
         sc = ax.scatter(x[:, 0], x[:, 1], c=p / (scene.rho0 * 9.81 * scene.info["water_height"]), s=1 if scene.dim == 2 else 6,
-                        cmap="jet", vmin=0, vmax=1.2)
+                        cmap=CMAP, vmin=0, vmax=1.2)
         ax.set_title(f"t* = {s['t'] / T:.2f}")
         ax.set_aspect("equal")
         ax.set_xlim(0, 1.61)
         ax.set_ylim(0, 0.6)
-    fig.colorbar(sc, ax=axes.ravel().tolist(), label="p* = p / (rho g H)" + (", centre plane" if scene.dim == 3 else ""))
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    fig.colorbar(sc, ax=axes.ravel().tolist(), extend="max",
+                 label="p* = p / (rho g H)" + (", centre plane" if scene.dim == 3 else ""))
     fig.savefig(os.path.join(out, "snapshot.png"), dpi=100)
     plt.close(fig)
     print(f"wrote {out}/summary.json, traces.npz, sensors.png, snapshot.png")

@@ -52,7 +52,7 @@ def _parser():
                    help="continue the stopped run in DIR from its last checkpoint (no SCENE_OR_FILE; its scene.toml is used)")
     r.add_argument("--data", metavar="DATA_DIR", default=None, help=DATA_HELP)
     sub.add_parser("scenes", help="list the scenes, their parameters, the Config fields and the effects")
-    p = sub.add_parser("plot", help="write sensors.png and snapshots.png for a run directory")
+    p = sub.add_parser("plot", help="write sensors.png, snapshots.png and speed.png for a run directory")
     p.add_argument("run_dir", metavar="DIR")
     p.add_argument("--data", metavar="DATA_DIR", default=None, help=DATA_HELP)
     c = sub.add_parser("calibrate", help="fit parameters of a scene file to measured sensor traces",

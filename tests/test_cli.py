@@ -75,12 +75,37 @@ def test_run_output_has_fluid_and_walls_and_sampled_sensors(tiny_run):
     assert "scene = \"hydrostatic\"" in meta["scene_toml"]
 
 
-def test_plot_writes_both_figures(tiny_run, capsys):
+def test_plot_writes_the_figures(tiny_run, capsys):
     assert main(["plot", tiny_run]) == 0
-    for f in ("sensors.png", "snapshots.png"):
+    for f in ("sensors.png", "snapshots.png", "speed.png"):
         with open(os.path.join(tiny_run, f), "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
     assert main(["plot", os.path.join(tiny_run, "nothing_here")]) != 0
+    # the hydrostatic theory line: rho g H_v at the bottom sensor (H_v the depth the water settles to)
+    from jisph.io import read_run
+    from jisph.plotting import _hydrostatic_theory
+
+    meta = read_run(tiny_run)["metadata"]
+    ref = _hydrostatic_theory(meta, ["bottom"])["bottom"]
+    assert ref == pytest.approx(997.0 * 9.81 * meta["scene_info"]["depth_volume"], rel=1e-9)
+
+
+def test_impact_peaks_above_the_axis_are_marked():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jisph.plotting import mark_clipped
+
+    t = np.linspace(0.0, 7.0, 701)
+    p = 0.5 + 4.0 * np.exp(-((t - 2.5) / 0.02) ** 2) + 3.5 * np.exp(-((t - 5.0) / 0.02) ** 2)  # two impacts
+    fig, ax = plt.subplots()
+    assert mark_clipped(ax, t, p, 3.0) == 2
+    assert mark_clipped(ax, t, np.minimum(p, 2.9), 3.0) == 0
+    labels = [tx.get_text() for tx in ax.texts]
+    assert labels == ["4.5", "4"]  # the highest first, each with its value
+    plt.close(fig)
 
 
 def test_bad_set_exits_nonzero_naming_the_key(capsys, tmp_path):
