@@ -6,7 +6,7 @@
     python experiments/lobovsky.py --realisations 3     # three starts: each metric's mean, std and range
     python experiments/lobovsky.py --params relaxation_time=0.01 --scene shifting=0.1 wall_friction=false
                                  # the former defaults: S2 level +21 %, in band 22 %, noise 0.07 p*
-    python experiments/lobovsky.py --gate-speed 0 --params relaxation_time=0.01 --scene turbulence=0.09 shifting=0.15 wall_friction=false
+    python experiments/lobovsky.py --gate-speed none --params relaxation_time=0.01 --scene turbulence=0.09 shifting=0.15 wall_friction=false
                                  # gate removed, SPS turbulence: sensor 2 in the band 52 % (docs/results.md)
     python experiments/lobovsky.py --paper3d --dx 0.02 --params sound_speed=inf relaxation_time=0.01 --scene shifting=0.05 wall_friction=false
                                  # seed paper §3.2: 3-D, H = 600 mm, as docs/results.md measured it
@@ -63,6 +63,17 @@ RELAXATION_TIME = 0.003  # s, the default Params.relaxation_time (the library's 
 WALL_FRICTION = True  # the log-law wall function (jisph.effects.wall_friction) as the bed friction
 JITTER = 1e-4  # --realisations: initial positions moved by up to this many dx (0.5 um at 5 mm)
 FAST = {"cfl": 0.4, "boundary.lagged": True, "boundary.sweeps": 0}  # --fast (docs/results.md, throughput)
+
+
+def gate_speed_arg(text):
+    """--gate-speed: a speed > 0 (m/s) or "none" (no gate); 0 is refused, as in the scene files (it would
+    keep the gate shut)."""
+    if text.strip().lower() == "none":
+        return None
+    v = float(text)
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f'must be a speed > 0 (m/s) or "none" (no gate), got {text}')
+    return v
 
 
 def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, config_overrides=None,
@@ -183,7 +194,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dx", type=float, default=0.005)
     ap.add_argument("--t-end", type=float, default=7.0, help="end time t* = t sqrt(g/H)")
-    ap.add_argument("--gate-speed", type=float, default=4.53, help="m/s; 0 removes the gate at t = 0")
+    ap.add_argument("--gate-speed", type=gate_speed_arg, default=4.53,
+                    help='m/s (> 0); "none" removes the gate at t = 0, as gate_speed = "none" in a scene file')
     ap.add_argument("--paper3d", action="store_true", help="3-D, H = 600 mm (seed paper §3.2), no experiment")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/lobovsky")
@@ -207,8 +219,6 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     dim, H = (3, 0.6) if a.paper3d else (2, 0.3)
     overrides, p_over, s_over = {**(FAST if a.fast else {}), **parse(a.config)}, {"sound_speed": SOUND_SPEED, "relaxation_time": RELAXATION_TIME, **parse(a.params)}, {"shifting": SHIFTING, "wall_friction": WALL_FRICTION, **parse(a.scene)}
-    if not a.gate_speed >= 0:
-        ap.error(f"--gate-speed must be >= 0 m/s (0 removes the gate), got {a.gate_speed}")
     if a.realisations < 1:
         ap.error(f"--realisations must be at least 1, got {a.realisations}")
     if a.first_realisation < 0:
@@ -256,7 +266,7 @@ def ensemble(out):
 
 
 def one_run(a, dim, H, overrides, p_over, s_over, out, seed):
-    gate = a.gate_speed if a.gate_speed > 0 else None
+    gate = a.gate_speed
     scene, solver, state, hist, t_star, p_star, res = run(dim, a.dx, H, a.t_end, gate, out, 1.87,
                                                           config_overrides=overrides, params_overrides=p_over,
                                                           scene_overrides=s_over, seed=seed)

@@ -12,7 +12,7 @@ _YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
 if _os.environ.get("JISPH_KEEP_XLA_FLAGS") != "1" and "xla_cpu_experimental_ynn_fusion_type" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _YNN_OFF).strip()
 
-from . import boundary, effects, geometry, kernels, neighbors, operators, pressure, scenes, sensors
+from . import boundary, effects, geometry, kernels, neighbors, operators, pressure, scenes, sensors, validate
 from .config import Config, time_step
 from .run import History, RunFailed, enable_compilation_cache, rollout, simulate
 from .scene import Body, Scene, Sensor
@@ -22,5 +22,5 @@ from .step import Solver, default_params, make_solver
 __all__ = [
     "Body", "Config", "Diagnostics", "boundary", "History", "Params", "RunFailed", "Scene", "Sensor", "Solver", "State",
     "default_params", "effects", "enable_compilation_cache", "geometry", "kernels", "make_solver", "neighbors", "operators", "pressure",
-    "rollout", "scenes", "sensors", "simulate", "time_step",
+    "rollout", "scenes", "sensors", "simulate", "time_step", "validate",
 ]

@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import csv
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .validate import JisphWarning
 
 from .run import rollout
 from .state import Params
@@ -185,6 +188,10 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
         out.loss.append(float(val))
         out.params.append({n: float(theta[i]) for i, n in enumerate(names)})
         out.grads.append({n: float(grad[i]) for i, n in enumerate(names)})
+        if k == 0 and np.all(grad == 0.0):
+            warnings.warn("calibrate: the gradient is exactly 0 at the start: the loss does not depend on the fitted "
+                          "parameters (an impact window that holds no simulated impact, or a run that ends before the "
+                          "data's impacts); the fit will not move", JisphWarning, stacklevel=2)
         out.wall_time.append(time.perf_counter() - t0)
         if progress is not None:
             progress(k, float(val), out.params[-1], out.grads[-1])

@@ -153,10 +153,6 @@ def cmd_calibrate(a):
     t0 = time.perf_counter()
 
     def progress(k, val, prm, grad):
-        if k == 0 and all(float(g) == 0.0 for g in grad.values()):
-            say("jisph calibrate: warning: the gradient is exactly 0 at the start: the loss does not depend on the "
-                "fitted parameters (an impact window that holds no simulated impact, or a run that ends before the "
-                "data's impacts); the fit will not move")
         say(f"  iteration {k:3d}  loss {val:.5g}  " + "  ".join(f"{n} {v:.5g} (d/d {grad[n]:+.3g})" for n, v in prm.items())
             + f"  [{time.perf_counter() - t0:.0f} s]")
 

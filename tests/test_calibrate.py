@@ -106,3 +106,12 @@ def test_parameter_paths_and_bad_bounds_are_named():
         check_bounds(p, {"h_over_dx": (1.6, 1.0)})
     with pytest.raises(ValueError, match="nothing to fit"):
         check_bounds(p, {})
+
+
+def test_a_loss_blind_to_the_parameters_warns_at_the_start():
+    """An impact window that holds no simulated impact gives a loss with a zero gradient: the fit
+    would not move, and says so."""
+    solver = toy_solver()
+    blind = lambda diag: jnp.mean(diag.sensors[:5, 0] * 0.0 + 1.0)  # noqa: E731 (no dependence on the run)
+    with pytest.warns(jisph.validate.JisphWarning, match="gradient is exactly 0"):
+        calibrate(solver, params(1.2, 1.0), blind, {"h_over_dx": (1.0, 2.0)}, 20, optax.adam(0.1), 1)
