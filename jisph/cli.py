@@ -213,6 +213,16 @@ def _first_line(obj):
     return doc.strip().split("\n\n")[0].replace("\n", " ")
 
 
+def _range(key):
+    """' in [lo, hi] unit (verified ...)' for a key of jisph.validate.RANGES, else ''."""
+    from .validate import RANGES
+
+    r = RANGES.get(key)
+    if r is None:
+        return ""
+    return f" in {r.text()}" + (f" (verified {r.verified[0]:g}-{r.verified[1]:g})" if r.verified else "")
+
+
 def cmd_scenes(out=None):
     from . import effects as fx
     from .scenefile import builder_parameters, config_fields, params_fields
@@ -243,14 +253,14 @@ def cmd_scenes(out=None):
                   f"{args or '(no options)'}")
         else:
             w(f"  [config.{k}]: " + ", ".join(f"{o} = {_fmt(d)}" for o, (_, d) in opts.items()))
-    w("\n[params] (jisph.default_params; marker_scale defaults to the treatment's, above):")
+    w("\n[params] (jisph.default_params; marker_scale defaults to the treatment's, above; ranges: jisph.validate.RANGES):")
     for k, (_, d) in params_fields().items():
-        w(f"      {k} = {_fmt(d)}")
+        w(f"      {k} = {_fmt(d)}{_range(f'params.{k}')}")
     w("\n[effects.NAME] (jisph.effects.EFFECTS; effects.NAME = false removes one, true adds one):")
     from .scenefile import effect_parameters
 
     for k in fx.EFFECTS:
-        args = ", ".join(f"{a} = {_fmt(d)}" for a, (_, d) in effect_parameters(k).items())
+        args = ", ".join(f"{a} = {_fmt(d)}{_range(f'effects.{k}.{a}')}" for a, (_, d) in effect_parameters(k).items())
         w(f"  {k}: {args or '(no parameters)'}")
         w(f"    {_first_line(fx.EFFECTS[k])}")
     return 0

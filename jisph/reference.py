@@ -36,7 +36,8 @@ def find_data(relative: str, data_dir: str | None = None) -> str:
     elif os.environ.get(ENV):
         places.append((os.environ[ENV], f"${ENV}"))
     else:
-        places.append((_dev_default(), "the development default beside the source checkout"))
+        places.append((_dev_default(), f"neither --data nor ${ENV} given: the development default, ../shared/data beside "
+                                       "a source checkout"))
     for d, _ in places:
         p = os.path.join(d, relative)
         if os.path.exists(p):
