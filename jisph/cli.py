@@ -230,7 +230,8 @@ def cmd_scenes(out=None):
 
     out = out or sys.stdout
     w = lambda s="": print(s, file=out)  # noqa: E731
-    w("Scenes (`jisph run NAME`, or scene = \"NAME\" in a scene file; builder arguments go in [parameters]):")
+    w("Scenes (`jisph run NAME`, or scene = \"NAME\" in a scene file; builder arguments go in [parameters]; a builder "
+      "of your own: `jisph run FILE.py:FUNCTION`, README, \"Your own scene\"):")
     for name, builder in SCENES.items():
         w(f"\n  {name}  ({builder.__module__}.{builder.__name__})")
         w(f"    {_first_line(builder)}")
@@ -376,7 +377,11 @@ def main(argv=None) -> int:
 
         enable_compilation_cache()  # a repeated run loads its compiled step (JISPH_COMPILATION_CACHE=off: not)
     if a.command == "scenes":
-        return cmd_scenes()
+        try:
+            return cmd_scenes()
+        except BrokenPipeError:  # `jisph scenes | head`: the reader left; not an error of ours
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
     if a.command == "run":
         return cmd_run(a)
     if a.command == "calibrate":
