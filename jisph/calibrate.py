@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .validate import JisphWarning
+from .validate import RANGES, JisphWarning
 
 from .run import rollout
 from .state import Params
@@ -106,6 +106,9 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
         if path == "h_over_dx" and h_over_dx_max is not None and hi > h_over_dx_max + 1e-12:
             raise ValueError(f"calibrate: the upper bound of h_over_dx ({hi}) exceeds Config.h_over_dx_max = {h_over_dx_max} "
                              "(the neighbour cutoff and wall layers are sized for it): raise h_over_dx_max")
+        key = path if path.startswith("effects.") else f"params.{path}"
+        if key in RANGES and not (RANGES[key].allows(lo) and RANGES[key].allows(hi)):  # the fit would leave it
+            raise ValueError(f"calibrate: bounds of {path!r} ({lo}, {hi}) leave its allowed range {RANGES[key].text()}")
         out[path] = (lo, hi)
     return out
 
@@ -252,6 +255,10 @@ def load_sensor_data(items, scene, units: str = "si") -> dict:
         if a.shape[1] < 2 or len(a) < 2:
             raise ValueError(f"data file {path!r} needs two columns (t, p) and at least two rows")
         t, p = a[:, 0], a[:, 1]
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            raise ValueError(f"data file {path!r}: {int(np.sum(~np.isfinite(a[:, :2])))} values are not finite numbers")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError(f"data file {path!r}: the times (first column) must increase, row by row")
         if units == "scaled":
             t, p = t * T, p * P
         out[name] = (t, p)

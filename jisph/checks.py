@@ -22,16 +22,17 @@ def _concrete(v):
 SOUND_SPEED_MACH = 0.1  # U / c above this: density variations above 1 % (Mach^2)
 
 
-def check_params(params, scene):
+def check_params(params, scene, warn=True):
     """The traced parameters' values against ``jisph.validate.RANGES`` (refused outside the allowed
-    range, a warning outside the verified one); h_over_dx is ``check_h_over_dx``'s."""
+    range; with ``warn``, a warning outside the verified one); h_over_dx is ``check_h_over_dx``'s."""
     for k in ("marker_scale", "relaxation_time", "sound_speed"):
         v = _concrete(getattr(params, k))
         if v is not None:
             check(f"params.{k}", v)
-            advise(f"params.{k}", v, stacklevel=4)
+            if warn:
+                advise(f"params.{k}", v, stacklevel=4)
     c = _concrete(params.sound_speed)
-    if c is not None and c < float("inf") and scene.velocity_scale > SOUND_SPEED_MACH * c:
+    if warn and c is not None and c < float("inf") and scene.velocity_scale > SOUND_SPEED_MACH * c:
         warnings.warn(f"params.sound_speed = {c:g} m/s is below {1 / SOUND_SPEED_MACH:g} x the scene's velocity scale "
                       f"({scene.velocity_scale:.3g} m/s): density variations above {100 * SOUND_SPEED_MACH**2:g} % "
                       f"(the Lobovsky runs use 60 m/s, 14 x theirs; inf is incompressible)", JisphWarning, stacklevel=3)
@@ -50,7 +51,12 @@ def check_dtype(config):
 
 def check_h_over_dx(h_over_dx, config):
     lo_h, hi_h = H_OVER_DX_RANGE[0], config.h_over_dx_max
-    if not (lo_h * (1 - 1e-6) <= float(h_over_dx) <= hi_h * (1 + 1e-6)):  # float32 1.6 reads 1.6000000238
+    h = _concrete(h_over_dx) if np.ndim(h_over_dx) == 0 else None
+    if h is None:  # traced (nothing to check here) or not a scalar
+        if np.ndim(h_over_dx) != 0:
+            raise ValueError(f"h_over_dx must be a scalar, got an array of shape {np.shape(h_over_dx)}")
+        return
+    if not (lo_h * (1 - 1e-6) <= h <= hi_h * (1 + 1e-6)):  # float32 1.6 reads 1.6000000238
         raise ValueError(f"h_over_dx = {float(h_over_dx)} outside the supported range [{lo_h}, {hi_h}] (Config.h_over_dx_max)")
 
 

@@ -37,10 +37,17 @@ DATA_HELP = ("the data folder, holding lobovsky2014_H300/ and stanford_bunny/ (d
              "beside a source checkout)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line (not the usage block), exit status 2 as before."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def _parser():
-    ap = argparse.ArgumentParser(prog="jisph", description="Differentiable incompressible SPH: run scenes, list them, "
+    ap = _Parser(prog="jisph", description="Differentiable incompressible SPH: run scenes, list them, "
                                  "plot runs.", epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scene file or a scene by name", description="Run a scene file (TOML, see "
                        "`python -c 'import jisph.scenefile as s; print(s.__doc__)'`) or a bare scene name.")
     r.add_argument("scene", metavar="SCENE_OR_FILE", nargs="?", help="a .toml scene file or a scene name (`jisph scenes`)")
@@ -87,6 +94,8 @@ def _parse_fit(items, h_max):
             lo, hi = (float(v) for v in rng.split(":"))
         except ValueError:
             raise ValueError(f"--fit {it!r}: expected PATH=LO:HI, e.g. h_over_dx=1.1:1.6") from None
+        if path in fit:
+            raise ValueError(f"--fit {it!r}: {path} is given twice")
         fit[path] = (lo, hi)
     return fit
 
@@ -104,7 +113,7 @@ def cmd_calibrate(a):
 
     err = sys.stderr
     say = (lambda *m: None) if a.quiet else (lambda *m: print(*m, file=err, flush=True))
-    out = a.out or os.path.join("runs", "calibrate-" + time.strftime("%Y%m%d-%H%M%S"))
+    out = a.out if a.out is not None else os.path.join("runs", "calibrate-" + time.strftime("%Y%m%d-%H%M%S"))
     try:
         for opt, v, ok, rng in (("--lr", a.lr, a.lr > 0, "> 0"), ("--width", a.width, a.width > 0, "> 0"),
                                 ("--max-shift", a.max_shift, a.max_shift >= 0, ">= 0"),
@@ -125,6 +134,8 @@ def cmd_calibrate(a):
             opts["width"] = a.width
         if a.loss == "shift":
             opts["max_shift"] = a.max_shift
+        if a.window and a.loss != "impact":
+            raise ValueError(f"--window is for --loss impact; the {a.loss!r} loss uses the whole run")
         if a.loss == "impact":
             wins = {}
             for w in a.window:
@@ -133,8 +144,8 @@ def cmd_calibrate(a):
                     t0, t1 = (float(v) for v in rng.split(":"))
                 except ValueError:
                     raise ValueError(f"--window {w!r}: expected SENSOR=T0:T1") from None
-                if not t0 < t1:
-                    raise ValueError(f"--window {w!r}: T0 must be below T1 (units of the time scale)")
+                if not (np.isfinite(t0) and np.isfinite(t1) and t0 < t1):
+                    raise ValueError(f"--window {w!r}: T0 < T1, both finite (units of the time scale)")
                 if name not in data:
                     raise ValueError(f"--window {w!r}: no data for sensor {name!r}; the data have {', '.join(data)}")
                 wins.setdefault(name, []).append((t0, t1))
@@ -269,8 +280,8 @@ def cmd_scenes(out=None):
 
 def cmd_run(a):
     from .driver import resume_run, run_spec
-    from .run import RunFailed
     from .scenefile import load_scene_file
+    from .validate import check_out_dir
 
     err = sys.stderr
     if a.resume is not None:
@@ -287,6 +298,8 @@ def cmd_run(a):
         a.scene = names[0]
         a.overrides = [o for o in a.overrides if "=" in o]
     try:
+        if a.out is not None:
+            check_out_dir(a.out)
         spec = load_scene_file(a.scene, a.overrides)
     except ValueError as e:  # SceneFileError and the builders' own errors
         print(f"jisph run: error: {e}", file=err)
@@ -362,6 +375,23 @@ def _show_jisph_warnings():
     warnings.showwarning = show
 
 
+def console():
+    """The ``jisph`` command (pyproject's entry point): ``main`` with Ctrl-C anywhere (the scene build,
+    the compilation) exiting 130 without a traceback. After an interrupt the process ends with
+    ``os._exit``: a KeyboardInterrupt inside XLA's compilation left it in a state that crashed the
+    interpreter's own exit (status 139 after the run's output was written)."""
+    try:
+        rc = main()
+    except KeyboardInterrupt:
+        print("\njisph: interrupted (Ctrl-C)", file=sys.stderr)
+        rc = 130
+    if rc == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(rc)
+
+
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     _show_jisph_warnings()
@@ -390,4 +420,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -259,9 +259,15 @@ def load_checkpoint(path, solver, params):
 
     import jax.numpy as jnp
 
-    with np.load(path) as ck:
-        d = {k: ck[k] for k in ck.files}
-    info = json.loads(bytes(d.pop("info")).decode())
+    try:
+        with np.load(path) as ck:
+            d = {k: ck[k] for k in ck.files}
+        info = json.loads(bytes(d.pop("info")).decode())
+        missing = [k for k in ("x", "u", "p", "p_wall", "t", "step", "nbrs_idx") if k not in d]
+    except Exception as e:  # not an npz of ours
+        raise ValueError(f"{path}: not a jisph checkpoint ({type(e).__name__}: {e})") from None
+    if missing:
+        raise ValueError(f"{path}: not a complete jisph checkpoint (missing {', '.join(missing)})")
     state = solver.init(params)
     if d["x"].shape != state.x.shape:
         raise ValueError(f"{path}: the checkpoint has {d['x'].shape[0]} fluid particles, the scene file builds "
@@ -303,6 +309,10 @@ def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=No
     what the run had; ``err.out_dir`` says where)."""
     out_dir = out_dir or default_out_dir(spec)
     check_out_dir(out_dir)
+    for f in (io.RUN_FILE, CHECKPOINT):
+        if os.path.exists(os.path.join(out_dir, f)):  # it was overwritten without a word
+            raise InputError("--out", f"{out_dir}: holds a run already ({f}); choose another folder, remove it, or "
+                             f"continue it with `jisph run --resume {out_dir}`")
     built = prepare(spec)  # a value the solver refuses leaves no output folder behind
     try:
         os.makedirs(out_dir, exist_ok=True)
@@ -324,9 +334,15 @@ def prepare(spec: RunSpec):
     n_steps, chunk, snapshot_every = choose_chunks(solver.dt, spec.end_time, spec.output_interval)
     need = n_steps * (HISTORY_BYTES_PER_STEP + 8 * len(spec.scene.sensors))
     if need > available_memory() // 4:
-        raise InputError("end_time", f"{spec.end_time:g} s is {n_steps:.3g} steps of dt = {solver.dt:.3g} s, whose "
+        raise InputError("end_time", f"{spec.end_time:g} s is {n_steps:.3g} steps of dt = {solver.dt:.3g} s"
+                         + (" (config.dt)" if spec.config.dt is not None else "") + ", whose "
                          f"per-step history alone needs {need / 2**30:.3g} GiB (this machine has "
                          f"{available_memory() / 2**30:.3g} GiB); run shorter pieces or a larger dx")
+    u0 = float(np.max(np.linalg.norm(spec.scene.fluid_u, axis=1)))
+    if spec.speed_limit is not None and u0 > spec.speed_limit * spec.scene.velocity_scale:  # the guard's stop at step 1
+        raise InputError("velocity_scale", f"the initial speed {u0:.3g} m/s is above speed_limit x the scene's "
+                         f"velocity_scale ({spec.speed_limit:g} x {spec.scene.velocity_scale:.3g} m/s): raise the "
+                         f"scene's velocity_scale (it sets dt too) or speed_limit")
     return solver, params, msgs, (n_steps, chunk, snapshot_every)
 
 
@@ -347,13 +363,21 @@ def resume_run(out_dir: str, progress=True, stream=None) -> RunResult:
 def _run(spec, out_dir, progress, stream, resume_from=None, built=None):
     solver, params, build_warnings, (n_steps, chunk, snapshot_every) = built or prepare(spec)
     total = -(-n_steps // chunk) * chunk  # whole chunks (the end time is passed by less than one): one compilation
-    layout = dict(total_steps=total, chunk=chunk, snapshot_every=snapshot_every)
+    import hashlib
+
+    # the scene file as run: a checkpoint resumes only the run it was written by (an edited scene.toml
+    # resumed silently into a run of two settings)
+    layout = dict(total_steps=total, chunk=chunk, snapshot_every=snapshot_every,
+                  scene_sha256=hashlib.sha256(spec.effective_toml().encode()).hexdigest())
     state0 = solver.init(params)
     initial = snapshot_with_walls(solver, dict(t=0.0, x=state0.x, u=state0.u, p=state0.p))
     before = History()
     if resume_from is not None:
         state0, before, saved = load_checkpoint(resume_from, solver, params)
-        if any(saved[k] != v for k, v in layout.items()):
+        if saved.get("scene_sha256", layout["scene_sha256"]) != layout["scene_sha256"]:
+            raise ValueError(f"{out_dir}: {SCENE_COPY} was changed after the checkpoint was written: the run cannot "
+                             f"continue under other settings (start a new run with the edited file)")
+        if any(saved[k] != v for k, v in layout.items() if k != "scene_sha256"):
             raise ValueError(f"{resume_from}: saved for {saved['total_steps']} steps in chunks of {saved['chunk']}, "
                              f"the scene file now gives {total} in chunks of {chunk}: not a checkpoint of this run")
     done = int(state0.step)

@@ -66,8 +66,8 @@ class PackingOptions:
     def __post_init__(self):
         if self.mode not in PACKING_MODES:
             raise ValueError(f"packing.mode = {self.mode!r} is not one of {list(PACKING_MODES)}")
-        if not (isinstance(self.iterations, int) and self.iterations >= 0):
-            raise ValueError(f"packing.iterations must be a whole number >= 0, got {self.iterations!r}")
+        if not (isinstance(self.iterations, int) and 0 <= self.iterations <= 1_000_000):
+            raise ValueError(f"packing.iterations must be a whole number in [0, 1000000], got {self.iterations!r}")
         if not 0.0 < self.tol < 1.0:
             raise ValueError(f"packing.tol must be in (0, 1), got {self.tol}")
         if not 0.0 < self.rate <= 1.0:

@@ -36,10 +36,11 @@ class PressureOptions:
             raise ValueError(f"ppe.preconditioner = {self.preconditioner!r} is not one of {list(PRECONDITIONERS)}")
         if not (self.tol > 0 and self.tol < 1):
             raise ValueError(f"ppe.tol must be in (0, 1), got {self.tol}")
-        if not (isinstance(self.maxiter, int) and self.maxiter >= 1):
-            raise ValueError(f"ppe.maxiter must be an integer >= 1, got {self.maxiter!r}")
-        if not (isinstance(self.multigrid_refresh, int) and self.multigrid_refresh >= 1):
-            raise ValueError(f"ppe.multigrid_refresh must be an integer >= 1, got {self.multigrid_refresh!r}")
+        # both are int32 inside the compiled step (3e9 overflowed there)
+        if not (isinstance(self.maxiter, int) and 1 <= self.maxiter <= 100_000):
+            raise ValueError(f"ppe.maxiter must be an integer in [1, 100000], got {self.maxiter!r}")
+        if not (isinstance(self.multigrid_refresh, int) and 1 <= self.multigrid_refresh <= 1_000_000):
+            raise ValueError(f"ppe.multigrid_refresh must be an integer in [1, 1000000], got {self.multigrid_refresh!r}")
 
 
 class System(NamedTuple):

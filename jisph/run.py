@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .checks import check_h_over_dx, check_params
 from .state import Diagnostics, Params, State
 
 COMPILATION_CACHE_ENV = "JISPH_COMPILATION_CACHE"  # a directory, or "off"
@@ -132,6 +133,9 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
     """
     if chunk < 1 or n_steps < 0:
         raise ValueError(f"simulate: chunk must be >= 1 and n_steps >= 0 (got chunk={chunk}, n_steps={n_steps})")
+    # the parameters may differ from make_solver's (a fit, a sweep by hand): the same ranges hold
+    check_h_over_dx(params.h_over_dx, solver.config)
+    check_params(params, solver.scene, warn=False)
     hist = History()
     t0 = time.perf_counter()
     sizes = [chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else [])

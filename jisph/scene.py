@@ -53,10 +53,72 @@ class Scene:
     info: dict = field(default_factory=dict)  # scene parameters, references (e.g. water depth)
 
     def __post_init__(self):
-        # every builder's scene passes here: a zero or negative density ran (and failed at step 1 with
-        # non-finite values, or not at all)
+        # every builder's scene passes here, a user's own included: a wrong field is refused naming it,
+        # not met later as a numpy broadcast error, a division by zero or a failure at step 1
+        who = f"scene {self.name!r}"
         for k in ("dx", "rho0"):
-            check(k, getattr(self, k), who=f"scene {self.name!r}")
+            check(k, getattr(self, k), who=who)
+        if self.dim not in (2, 3):
+            raise ValueError(f"{who}: Scene.dim must be 2 or 3, got {self.dim!r}")
+        dim = self.dim
+        v = self.velocity_scale
+        if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{who}: Scene.velocity_scale must be a finite speed > 0 (m/s: the largest speed "
+                             f"expected; it sets dt and the speed guard), got {v!r}")
+        n = None
+        for k, shape in (("fluid_x", (None, dim)), ("fluid_u", (None, dim)), ("fluid_p", (None,))):
+            try:
+                a = np.asarray(getattr(self, k), dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{who}: Scene.{k} must be an array of numbers") from None
+            n = a.shape[0] if n is None and a.ndim >= 1 else n
+            want = tuple(n if d is None else d for d in shape)
+            if a.shape != want:
+                raise ValueError(f"{who}: Scene.{k} must have shape {want} ({n} fluid particles, dim {dim}), got "
+                                 f"{a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{who}: Scene.{k} holds {int(np.sum(~np.isfinite(a)))} non-finite values")
+            object.__setattr__(self, k, a)
+        if n == 0:
+            raise ValueError(f"{who}: the scene has no fluid particle (Scene.fluid_x is empty)")
+        try:
+            lo, hi = (np.asarray(b, dtype=float) for b in self.domain)
+        except (TypeError, ValueError):
+            raise ValueError(f"{who}: Scene.domain must be (lo, hi), two arrays of {dim} numbers (m)") from None
+        if lo.shape != (dim,) or hi.shape != (dim,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+                                                            and np.all(lo < hi)):
+            raise ValueError(f"{who}: Scene.domain must be (lo, hi) with {dim} finite numbers each and lo < hi, got "
+                             f"{lo.tolist()}, {hi.tolist()}")
+        out = np.any((self.fluid_x < lo - 1e-9) | (self.fluid_x > hi + 1e-9), axis=1)
+        if out.any():
+            k = int(np.argmax(out))
+            raise ValueError(f"{who}: {int(out.sum())} fluid particles lie outside Scene.domain {lo.tolist()} .. "
+                             f"{hi.tolist()}, the first at {np.round(self.fluid_x[k], 6).tolist()}")
+        if self.grid_origin is not None and not (len(self.grid_origin) == dim and np.all(np.isfinite(self.grid_origin))):
+            raise ValueError(f"{who}: Scene.grid_origin must be None or {dim} finite numbers, got {self.grid_origin!r}")
+        for b in self.bodies:
+            if not (isinstance(b, Body) and callable(getattr(b.shape, "distance", None))):
+                raise ValueError(f"{who}: Scene.bodies must hold jisph.Body objects whose shape is a jisph.geometry "
+                                 f"shape, got {b!r}")
+        names = []
+        for e in self.effects:
+            if not isinstance(e, Effect):
+                raise ValueError(f"{who}: Scene.effects must hold jisph.effects.Effect objects, got {e!r}")
+            if e.body_force is not None and len(e.body_force) != dim:
+                raise ValueError(f"{who}: effect {e.name!r}: its body force has {len(e.body_force)} components, the "
+                                 f"scene is {dim}-D")
+            names.append(e.name)
+        dup = sorted({m for m in names if names.count(m) > 1})
+        if dup:
+            raise ValueError(f"{who}: effects {dup} appear more than once (each effect once; its parameters say how much)")
+        snames = []
+        for sn in self.sensors:
+            if not (isinstance(sn, Sensor) and isinstance(sn.name, str) and sn.name.strip()):
+                raise ValueError(f"{who}: Scene.sensors must hold jisph.Sensor objects with a name, got {sn!r}")
+            snames.append(sn.name)
+        dup = sorted({m for m in snames if snames.count(m) > 1})
+        if dup:
+            raise ValueError(f"{who}: sensor names {dup} appear more than once")
 
     @property
     def n_fluid(self) -> int:

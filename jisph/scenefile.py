@@ -385,7 +385,8 @@ class _Checker:
         for k in table:
             if k not in allowed:
                 key = f"{prefix}.{k}" if prefix else k
-                raise self.error(key, "unknown key; allowed: " + ", ".join(allowed))
+                raise self.error(key, "unknown key; allowed: " + (", ".join(allowed) if allowed else
+                                                                  "none (it takes no keys)"))
 
     def fields(self, table, fields, prefix):
         """Check ``table``'s keys against ``fields`` (name -> (type, default)) and coerce its values."""
@@ -477,7 +478,7 @@ def _read(path_or_name):
         except OSError as e:
             raise SceneFileError(s, "", f"cannot be read: {e.strerror}") from None
         try:
-            text = raw.decode("utf-8")
+            text = raw.decode("utf-8-sig")  # a byte-order mark, as some editors write, is not TOML
         except UnicodeDecodeError as e:
             raise SceneFileError(s, "", f"not UTF-8 text (byte {e.start}: {raw[e.start:e.start + 1]!r}); save it as "
                                         "UTF-8") from None
@@ -667,6 +668,8 @@ def _load_scene_file(path_or_name, overrides=()) -> RunSpec:
     if output_interval is None:
         output_interval = end_time / DEFAULT_SNAPSHOTS
     sensor_interval = ck.positive(data.get("sensor_interval"), "sensor_interval")
+    if sensor_interval is not None and sensor_interval > end_time:  # it recorded no sample at all
+        raise ck.error("sensor_interval", f"{sensor_interval} s is longer than end_time ({end_time} s)")
     speed_limit = data.get("speed_limit", SPEED_LIMIT)
     if isinstance(speed_limit, str) and speed_limit.lower() == "none":
         speed_limit = None
@@ -717,6 +720,8 @@ def _load_scene_file(path_or_name, overrides=()) -> RunSpec:
         raise ck.error(e.key if e.key.startswith(("effects.", "params.")) else f"parameters.{e.key}", e.problem) from None
     except (ValueError, TypeError, OSError) as e:  # OSError: a data file not found
         raise ck.error("parameters", str(e)) from None
+    except Exception as e:  # a user's builder failing in its own way: name it, no traceback
+        raise ck.error("scene", f"{name!r} raised {type(e).__name__}: {e}") from None
     if not isinstance(scene, Scene):
         raise ck.error("scene", f"{name!r} returned {type(scene).__name__}, not a jisph.Scene")
     dim = scene.dim

@@ -14,6 +14,7 @@ from .validate import InputError, Range, check
 
 G = 9.81
 RHO_WATER = 997.0
+_LENGTH = Range(0.0, float("inf"), lo_open=True, hi_open=True, unit="m")
 
 
 def water_effects(dim: int, nu: float = 1e-6, shifting: float = 0.05, collision: float = 0.5, inelastic: float = 0.8,
@@ -47,6 +48,7 @@ def fill(shapes, lo, hi, dx, clearance=0.5, allow_empty=False) -> np.ndarray:
     """Fluid positions (n, dim) on the lattice aligned with ``lo`` inside the box [lo, hi] (m), at least
     ``clearance * dx`` from every solid of ``shapes``. An empty fill is refused (the box lies inside a
     solid or is thinner than dx) unless ``allow_empty``."""
+    check("dx", dx, who="fill")
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     pts = lattice(lo, hi, dx, origin=lo)
     ok = fluid_clearance(shapes, pts) >= clearance * dx * (1 - 1e-6)
@@ -96,8 +98,8 @@ def hydrostatic_tank(
     icosphere, 3 subdivisions, as a mesh solid) of this radius held at mid-depth over the middle of the
     floor, wholly under water. Sensor "bottom" at the middle of the floor.
     """
-    if dx <= 0 or depth <= 0 or width <= 0:
-        raise ValueError(f"hydrostatic_tank: dx, depth and width must be positive (got {dx}, {depth}, {width})")
+    for k, v in (("dx", dx), ("depth", depth), ("width", width)):
+        check(k, v, _LENGTH, who="hydrostatic_tank")
     if depth < 4 * dx or width < 4 * dx:
         raise ValueError("hydrostatic_tank: the water must be at least 4 dx deep and wide")
     # offsets of a whole dx or more are the same walls on the grid again; a slope above 90 deg overhangs
@@ -198,8 +200,11 @@ def lobovsky_dam_break(
     Smagorinsky constant of the SPS eddy viscosity (0: none; the constants tried: docs/history.md, Lobovský 2-D sensors). ``wall_friction``: the log-law wall function
     (``jisph.effects.wall_friction``) on every wall. ``lid``: the tank
     closed at its top, 0.6 m (the run-up of the H = 600 mm case climbs over an open tank's wall)."""
-    if dx <= 0 or water_height <= 0:
-        raise ValueError(f"lobovsky_dam_break: dx and water_height must be positive (got {dx}, {water_height})")
+    for k, v in (("dx", dx), ("water_height", water_height)):
+        check(k, v, _LENGTH, who="lobovsky_dam_break")
+    if water_height < 4 * dx:  # dx 0.5 m ran with one particle
+        raise InputError("water_height", f"{water_height} m is less than 4 dx = {4 * dx:g} m: too few particles",
+                         "lobovsky_dam_break")
     if water_height > 0.6:
         raise ValueError(f"lobovsky_dam_break: water_height {water_height} m does not fit the 0.6 m tank")
     # 0 would keep the gate shut and a negative speed drive it through the floor; "no gate" is None
@@ -279,8 +284,8 @@ def obstacle_dam_break(
         raise ValueError(f"obstacle_dam_break: cusp_fill must be >= 0 (in units of dx), got {cusp_fill}")
     if obstacle not in OBSTACLES:
         raise ValueError(f"obstacle_dam_break: obstacle {obstacle!r} is not one of {list(OBSTACLES)}")
-    if dx <= 0 or water_height <= 0 or column_width <= 0:
-        raise ValueError("obstacle_dam_break: dx, water_height and column_width must be positive")
+    for k, v in (("dx", dx), ("water_height", water_height), ("column_width", column_width)):
+        check(k, v, _LENGTH, who="obstacle_dam_break")
     L, Ht = 0.8, 0.5
     if water_height > Ht - 0.05 or column_width > 0.4:
         raise ValueError(f"obstacle_dam_break: the water ({column_width} x {water_height} m) must fit left of the "
@@ -367,8 +372,12 @@ def bunny_drop(
     from .mesh import load_mesh
     from .reference import find_data
 
-    if dx <= 0 or water_height <= 0 or gate_speed <= 0:
-        raise ValueError("bunny_drop: dx, water_height and gate_speed must be positive")
+    for k, v in (("dx", dx), ("water_height", water_height)):
+        check(k, v, _LENGTH, who="bunny_drop")
+    check("gate_speed", gate_speed, Range(0.0, math.inf, lo_open=True, hi_open=True, unit="m/s"), who="bunny_drop")
+    if water_height < 2 * dx:
+        raise InputError("water_height", f"{water_height} m is less than 2 dx = {2 * dx:g} m: too few particles",
+                         "bunny_drop")
     if not (len(tank) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in tank)):
         raise InputError("tank", f"must be three lengths > 0 (length x height x breadth, m), got {list(tank)}", "bunny_drop")
     L, Ht, B = (float(v) for v in tank)

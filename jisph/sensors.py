@@ -42,6 +42,9 @@ def face_points(position, normal, face: float, dim: int) -> np.ndarray:
     return position[None] + g1.ravel()[:, None] * t1[None] + g2.ravel()[:, None] * t2[None]
 
 
+FACE_MAX_FRACTION = 0.25  # the widest sensor face, of the domain's smallest extent (Lobovsky: 4.2 mm of 0.15 m)
+
+
 def check_sensors(scene) -> None:
     """Raises ValueError naming the first sensor of ``scene`` that is outside the domain, not on a
     solid's surface (within dx/2, bodies at t = 0), or whose normal does not point from that surface
@@ -57,6 +60,11 @@ def check_sensors(scene) -> None:
             raise ValueError(f"{where}: position {x.tolist()} and normal {n.tolist()} must be finite, the normal nonzero")
         if not s.face >= 0:
             raise ValueError(f"{where}: face must be >= 0 (m), got {s.face}")
+        widest = FACE_MAX_FRACTION * float(np.min(hi - lo))
+        if s.face > widest:  # a 10 m face on the tank's floor read 390 Pa instead of 1956
+            raise ValueError(f"{where}: face {s.face:g} m is wider than {FACE_MAX_FRACTION:g} x the domain's smallest "
+                             f"extent ({widest:.3g} m): a sensor averages the wall pressure over its face, which must "
+                             f"lie on one flat wall")
         if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
             raise ValueError(f"{where}: position {x.tolist()} is outside the domain {lo.tolist()} .. {hi.tolist()}")
         dists = [b.shape.distance(x[None]) for b in scene.bodies]

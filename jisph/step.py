@@ -30,16 +30,16 @@ import numpy as np
 from . import multigrid, packing, ppe, projection, surface as fs, walls as wl
 from . import operators as ops
 from .boundary import SolveInputs, get_boundary
-from .checks import check_dtype, check_h_over_dx, check_params, check_thin_solids, step_size
+from .checks import _concrete, check_dtype, check_h_over_dx, check_params, check_thin_solids, step_size
 from .config import Config, H_OVER_DX_RANGE
 from .context import StepContext
-from .geometry import WallParticles, wall_particles
+from .geometry import INSIDE_TOLERANCE, WallParticles, fluid_clearance, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
-from .validate import check_memory
+from .validate import check, check_memory
 from .wall_guard import Guard, guard_reach
 
 
@@ -64,8 +64,10 @@ def default_params(scene: Scene, h_over_dx=1.3, marker_scale=None, relaxation_ti
     (``boundary``: a registered name or a treatment; ``default_marker_scale``)."""
     if marker_scale is None:
         marker_scale = get_boundary(boundary).default_marker_scale
-    if not float(sound_speed) > 0:
-        raise ValueError(f"sound_speed must be > 0 m/s (inf: incompressible), got {sound_speed}")
+    for k, v in (("h_over_dx", h_over_dx), ("marker_scale", marker_scale), ("relaxation_time", relaxation_time),
+                 ("sound_speed", sound_speed)):
+        if np.ndim(v) == 0 and _concrete(v) is not None:  # traced (under jit or vmap): nothing to check here
+            check(f"params.{k}", _concrete(v))
     return Params(
         h_over_dx=jnp.asarray(h_over_dx),
         marker_scale=jnp.asarray(marker_scale),
@@ -139,9 +141,15 @@ class Setup(NamedTuple):
 def make_solver(scene: Scene, config: Config = Config(), params: Params | None = None) -> Solver:
     """Build the pure step for ``scene`` under ``config``. ``params`` (defaults if None) sets the h used
     by the time-step rule and the initial neighbour list."""
+    if not isinstance(config, Config):
+        raise TypeError(f"make_solver(scene, config, params): config must be a jisph.Config, got {config!r} (e.g. "
+                        f"jisph.Config(boundary=\"mvmrg\"))")
     dim, dx, rho0 = scene.dim, float(scene.dx), float(scene.rho0)
-    if dx <= 0:
-        raise ValueError(f"scene.dx must be positive, got {dx}")
+    inside = fluid_clearance(scene.shapes, scene.fluid_x) < -INSIDE_TOLERANCE
+    if inside.any():  # it would be pushed out at step 1, or run on inside the wall
+        k = int(np.argmax(inside))
+        raise ValueError(f"scene {scene.name!r}: {int(inside.sum())} fluid particles start inside a solid, the first at "
+                         f"{np.round(scene.fluid_x[k], 6).tolist()} (jisph.scenes.fill keeps them dx/2 from every solid)")
     kernel = get_kernel(config.kernel, dim)
     dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
     check_dtype(config)

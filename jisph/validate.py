@@ -201,17 +201,20 @@ def check_memory(n_fluid: int, n_wall: int, dim: int, dx: float, config):
 
 
 def check_lattice(n_points: float, dim: int, dx: float):
-    """Refuse a lattice of ``n_points`` whose coordinates alone (with numpy's temporaries) would not
-    fit the memory: before numpy tries to allocate it."""
-    need, have = 3 * 8 * dim * n_points, available_memory()
+    """Refuse a lattice of ``n_points`` whose coordinates and the fill's distance arrays (about 16 of
+    its size) would not fit the memory: before numpy tries to allocate them (the 3-D dam break at
+    dx 0.5 mm was killed at 18.5 GB with the coordinates alone estimated at 15.5 GB)."""
+    need, have = 16 * 8 * dim * n_points, available_memory()  # the fill's distance arrays: ~16 of them
     if need > have:
-        raise InputError("dx", f"{dx:g} m gives a lattice of {n_points:.3g} points, {_gib(need)} of coordinates "
-                         f"alone; this machine has {_gib(have)}. Use a larger dx")
+        raise InputError("dx", f"{dx:g} m gives a lattice of {n_points:.3g} points, about {_gib(need)} to build "
+                         f"it; this machine has {_gib(have)}. Use a larger dx")
 
 
 def check_out_dir(path: str, what: str = "--out"):
     """Refuse an output path that cannot become a directory (an existing file, a path below a file, a
     parent that cannot be written), before anything is built or written."""
+    if not os.fspath(path).strip():
+        raise InputError(what, "empty path")
     p = os.path.abspath(os.fspath(path))
     if os.path.exists(p):
         if not os.path.isdir(p):

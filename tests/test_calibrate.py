@@ -53,14 +53,14 @@ def target_loss(solver, truth, n):
 def test_recovers_the_parameters_that_made_the_data():
     solver = toy_solver()
     loss = target_loss(solver, params(1.3, 0.8), 40)
-    res = calibrate(solver, params(1.6, 1.2), loss, {"h_over_dx": (1.0, 2.0), "marker_scale": (0.5, 1.5)}, n_steps=40,
+    res = calibrate(solver, params(1.55, 1.2), loss, {"h_over_dx": (1.0, 1.6), "marker_scale": (0.5, 1.5)}, n_steps=40,
                     optimizer=optax.adam(0.05), iterations=300)
     assert res.status == "done" and len(res.loss) == 301
     np.testing.assert_allclose([res.params[-1]["h_over_dx"], res.params[-1]["marker_scale"]], [1.3, 0.8], rtol=0.01)
     assert res.loss[-1] < 1e-3 * res.loss[0]
     # the recorded gradient is d loss / d theta in the parameters' units (finite differences)
     f = lambda a: float(loss(_sensors(solver, params(a, 1.2), 40)))
-    fd = (f(1.6 + 1e-3) - f(1.6 - 1e-3)) / 2e-3
+    fd = (f(1.55 + 1e-3) - f(1.55 - 1e-3)) / 2e-3
     np.testing.assert_allclose(res.grads[0]["h_over_dx"], fd, rtol=1e-2)
 
 
@@ -88,7 +88,7 @@ def test_bounds_hold_and_history_is_written(tmp_path):
 def test_a_non_finite_loss_stops_and_keeps_the_history():
     solver = toy_solver(fail_at=1.45)
     loss = target_loss(toy_solver(), params(1.9, 1.0), 20)
-    res = calibrate(solver, params(1.2, 1.0), loss, {"h_over_dx": (1.0, 2.0)}, 20, optax.sgd(0.5), 50)
+    res = calibrate(solver, params(1.2, 1.0), loss, {"h_over_dx": (1.0, 1.6)}, 20, optax.sgd(0.5), 50)
     assert res.status.startswith("stopped at iteration") and "not finite" in res.status
     assert np.isfinite(res.loss[0]) and not np.isfinite(res.loss[-1])
 
@@ -114,4 +114,4 @@ def test_a_loss_blind_to_the_parameters_warns_at_the_start():
     solver = toy_solver()
     blind = lambda diag: jnp.mean(diag.sensors[:5, 0] * 0.0 + 1.0)  # noqa: E731 (no dependence on the run)
     with pytest.warns(jisph.validate.JisphWarning, match="gradient is exactly 0"):
-        calibrate(solver, params(1.2, 1.0), blind, {"h_over_dx": (1.0, 2.0)}, 20, optax.adam(0.1), 1)
+        calibrate(solver, params(1.2, 1.0), blind, {"h_over_dx": (1.0, 1.6)}, 20, optax.adam(0.1), 1)

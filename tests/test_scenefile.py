@@ -202,7 +202,7 @@ ERRORS = [
     (["config.ppe.tolerance=1e-6"], "config.ppe.tolerance", "maxiter"),  # not an option; the allowed listed
     (["config.cg_tol=1e-6"], "config.cg_tol", "config.ppe.tol"),  # a key of an earlier version: where it went
     (["config.ceiling_holds_surface=true"], "config.ceiling_holds_surface", "removed"),
-    (["config.boundary.sweeps=-1"], "config.boundary.sweeps", ">= 0"),
+    (["config.boundary.sweeps=-1"], "config.boundary.sweeps", "[0, 20]"),
     (["config.boundary.name=pseudo_neumann", "config.boundary.sweeps=2"], "config.boundary", "marker"),
     (["config.walls.velocity=sticky"], "config.walls.velocity", "no_slip"),
     (["config.kernel=3"], "config.kernel", "string"),

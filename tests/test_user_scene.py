@@ -82,6 +82,14 @@ def test_a_user_scene_resumes_from_another_directory(scene_file, tmp_path, monke
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
+    # the checkpoint resumes only the settings it was written under
+    toml = os.path.join(cut, "scene.toml")
+    text = open(toml).read()
+    with open(toml, "a") as f:
+        f.write("\n[params]\nrelaxation_time = 1.0\n")
+    assert main(["run", "--resume", cut, "--quiet"]) == 2
+    with open(toml, "w") as f:
+        f.write(text)
     assert main(["run", "--resume", cut, "--quiet"]) == 0
     meta = read_run(cut)["metadata"]
     assert meta["status"] == "completed" and meta["t_end"] >= 0.3

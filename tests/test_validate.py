@@ -95,9 +95,9 @@ def test_a_zero_density_is_refused_before_the_run(capsys, tmp_path):
     refused(capsys, tmp_path, HS + ["parameters.rho0=0"], "parameters.rho0", "(0, inf)")
 
 
-def test_water_that_yields_no_particle_is_refused_naming_the_region(capsys, tmp_path):
+def test_water_that_yields_no_particle_is_refused_naming_the_key(capsys, tmp_path):
     refused(capsys, tmp_path, ["run", "bunny", "--set", "end_time=0.01", "parameters.water_height=0.005"],
-            "parameters", "holds no fluid particle")
+            "parameters.water_height", "too few particles")
 
 
 # --- unclear messages ---------------------------------------------------------------------------------
@@ -138,3 +138,85 @@ def test_every_range_of_the_table_is_checked_by_its_effect():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", validate.JisphWarning)
                 fx.EFFECTS[name](**{prm: bad})
+
+
+# --- a user's own scene, broken one field at a time (jisph run FILE.py:FUNCTION) ---------------------
+
+USER = '''
+import numpy as np
+from jisph import Body, Scene
+from jisph.effects import gravity
+from jisph.geometry import Tank
+from jisph.scenes import water_at_rest
+
+def column(dx: float = 0.04, velocity_scale: float = 4.0, lift: float = 0.0, twice: bool = False, fail: bool = False):
+    if fail:
+        raise RuntimeError("boom")
+    tank = Tank((0.0, 0.0), (0.8, 0.8), thickness=0.0)
+    x, u, p = water_at_rest([tank], (0.0, 0.0), (0.2, 0.4), dx)
+    x = x + np.array([0.0, lift])
+    return Scene(name="column", dim=2, dx=dx, rho0=997.0, fluid_x=x, fluid_u=u, fluid_p=p, bodies=(Body(tank, "tank"),),
+                 effects=(gravity(),) * (2 if twice else 1), domain=(np.full(2, -0.1), np.array((0.8, 1.0))),
+                 velocity_scale=velocity_scale)
+'''
+
+
+@pytest.mark.parametrize("setting,words", [
+    ("parameters.fail=true", ("scene", "raised RuntimeError: boom")),
+    ("parameters.velocity_scale=0.0", ("Scene.velocity_scale", "> 0")),
+    ("parameters.lift=3.0", ("outside Scene.domain",)),
+    ("parameters.lift=-0.05", ("start inside a solid",)),
+    ("parameters.twice=true", ("appear more than once",)),
+])
+def test_a_broken_user_scene_is_refused_naming_what(capsys, tmp_path, setting, words):
+    f = tmp_path / "broken.py"
+    f.write_text(USER)
+    refused(capsys, tmp_path, ["run", f"{f}:column", "--set", "end_time=0.01", setting], *words)
+
+
+def test_run_level_mistakes_found_by_a_probe_are_refused(capsys, tmp_path):
+    refused(capsys, tmp_path, HS + ["config.ppe.maxiter=3000000000"], "config.ppe.maxiter", "100000")  # int32 overflow
+    refused(capsys, tmp_path, HS + ["sensor_interval=10"], "sensor_interval", "longer than end_time")
+    refused(capsys, tmp_path, HS + ['sensors=[{name="s", position=[0.2, 0.0], normal=[0.0, 1.0], face=10.0}]'],
+            "face 10 m")
+    refused(capsys, tmp_path, HS + ["--out", ""], "--out", "empty path", out=False)
+    done = tmp_path / "done"
+    done.mkdir()
+    (done / "run.h5").write_bytes(b"")
+    refused(capsys, tmp_path, HS + ["--out", str(done)], "holds a run already", out=False)
+
+
+def test_calibrate_bounds_and_data_are_checked(capsys, tmp_path):
+    ok = tmp_path / "ok.dat"
+    ok.write_text("0 0\n1 1\n2 1\n")
+    refused(capsys, tmp_path, ["calibrate", LOB, f"sensor2={ok}", "--set", "parameters.dx=0.04", "--fit",
+                               "marker_scale=-1:1.5"], "marker_scale", "allowed range")
+    nan = tmp_path / "nan.dat"
+    nan.write_text("0 0\n1 nan\n2 1\n")
+    refused(capsys, tmp_path, ["calibrate", LOB, f"sensor2={nan}", "--set", "parameters.dx=0.04"], "not finite")
+    back = tmp_path / "back.dat"
+    back.write_text("0 0\n2 1\n1 1\n")
+    refused(capsys, tmp_path, ["calibrate", LOB, f"sensor2={back}", "--set", "parameters.dx=0.04"], "must increase")
+    refused(capsys, tmp_path, ["calibrate", LOB, f"sensor2={ok}", "--set", "parameters.dx=0.04", "--window",
+                               "sensor2=0.1:0.5"], "--window is for --loss impact")
+    refused(capsys, tmp_path, ["calibrate", LOB, f"sensor2={ok}", "--set", "parameters.dx=0.04", "--fit",
+                               "h_over_dx=1.0:1.4", "h_over_dx=1.1:1.3"], "given twice")
+
+
+def test_argument_errors_are_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["calibrate", LOB, "x=y", "--units", "cgs"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--units" in err[0]
+
+
+def test_a_byte_order_mark_is_read_and_a_bad_checkpoint_named(capsys, tmp_path):
+    f = tmp_path / "bom.toml"
+    f.write_bytes(b'\xef\xbb\xbfscene = "hydrostatic"\nend_time = 0.1\n')
+    assert load_scene_file(str(f)).end_time == 0.1
+    d = tmp_path / "stopped"
+    d.mkdir()
+    (d / "scene.toml").write_text('scene = "hydrostatic"\nend_time = 0.1\n[parameters]\ndx = 0.04\n')
+    (d / "checkpoint.npz").write_bytes(b"not an npz")
+    refused(capsys, tmp_path, ["run", "--resume", str(d)], "not a jisph checkpoint", out=False)

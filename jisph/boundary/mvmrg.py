@@ -46,8 +46,8 @@ class MVMRG:
     default_marker_scale: ClassVar[float] = 1.0
 
     def __post_init__(self):
-        if not (isinstance(self.sweeps, int) and self.sweeps >= 0):
-            raise ValueError(f"boundary.sweeps must be an integer >= 0, got {self.sweeps!r}")
+        if not (isinstance(self.sweeps, int) and 0 <= self.sweeps <= 20):  # each is a CG solve, unrolled in the step
+            raise ValueError(f"boundary.sweeps must be an integer in [0, 20], got {self.sweeps!r}")
         if not (0.0 < self.relaxation <= 1.0):
             raise ValueError(f"boundary.relaxation must be in (0, 1], got {self.relaxation}")
         if self.correction_gain is not None and not self.correction_gain > 0:
