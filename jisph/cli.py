@@ -129,6 +129,9 @@ def cmd_calibrate(a):
         n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
         chunk = cal.checkpoint_chunk(n_steps)
         T, _ = cal.scales(spec.scene)
+        if a.width * T > spec.end_time or a.max_shift * T > spec.end_time:  # --width 1e9 tried to allocate 3 TiB
+            raise ValueError(f"--width {a.width:g} and --max-shift {a.max_shift:g} (units of the time scale, "
+                             f"{T:.4g} s) must be shorter than the run, end_time / T = {spec.end_time / T:.4g}")
         opts = {}
         if a.loss in ("smoothed", "shift"):
             opts["width"] = a.width
@@ -153,7 +156,7 @@ def cmd_calibrate(a):
                 raise ValueError("--loss impact needs --window SENSOR=T0:T1 (one per impact)")
             opts["windows"] = wins
         loss = cal.sensor_loss(solver, data, n_steps, a.loss, **opts)
-    except ValueError as e:
+    except (ValueError, OSError) as e:  # OSError: a data folder without the Lobovsky traces
         print(f"jisph calibrate: error: {e}", file=err)
         return 2
     os.makedirs(out, exist_ok=True)

@@ -32,7 +32,7 @@ def find_data(relative: str, data_dir: str | None = None) -> str:
     """The path of ``relative`` in the data folder; FileNotFoundError naming every place looked in."""
     places = []
     if data_dir:
-        places.append((data_dir, "the directory passed (--data)"))
+        places.append((data_dir, "the directory given"))
     elif os.environ.get(ENV):
         places.append((os.environ[ENV], f"${ENV}"))
     else:
