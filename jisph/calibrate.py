@@ -249,7 +249,9 @@ def load_sensor_data(items, scene, units: str = "si") -> dict:
         if not os.path.isfile(path):
             raise ValueError(f"data item {item!r}: no such file {path!r}")
         try:
-            a = np.loadtxt(path, comments="#", delimiter="," if path.endswith(".csv") else None, ndmin=2)
+            with warnings.catch_warnings():  # numpy's own "empty input file" warning: the error below says it
+                warnings.simplefilter("ignore", UserWarning)
+                a = np.loadtxt(path, comments="#", delimiter="," if path.endswith(".csv") else None, ndmin=2)
         except ValueError as e:
             raise ValueError(f"data file {path!r} is not two numeric columns (t, p): {e}") from None
         if a.shape[1] < 2 or len(a) < 2:

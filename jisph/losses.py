@@ -105,6 +105,9 @@ def make_trace_loss(kind: str, t: Sequence[float], references: dict, n_sensors: 
         if width < 0:
             raise ValueError("make_trace_loss: width must be >= 0")
         kern = _gauss_kernel(dts, width)
+        if len(kern) > len(ts):  # np.convolve's "same" would return the kernel's length
+            raise ValueError(f"make_trace_loss: the smoothing (width {width:g}) spans {len(kern)} steps, the run has "
+                             f"{len(ts)}: a longer end_time or a smaller width")
         shifts = np.array([0.0]) if kind == "smoothed" else np.linspace(-max_shift, max_shift, n_shifts)
         if kind == "shift" and not (max_shift > 0 and n_shifts >= 3 and n_shifts % 2 and softness > 0):
             raise ValueError("make_trace_loss: 'shift' needs max_shift > 0, an odd n_shifts >= 3 and softness > 0")

@@ -191,6 +191,8 @@ def load_mesh(path, scale=1.0, translate=(0.0, 0.0, 0.0), rotate=None, name=None
     import trimesh
 
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise MeshError(f"mesh file {path!r} is a folder, not a mesh file (PLY, STL, OBJ)")
     if not os.path.isfile(path):
         raise MeshError(f"mesh file {path!r} does not exist")
     try:

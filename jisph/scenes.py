@@ -390,8 +390,9 @@ def bunny_drop(
     raw = load_mesh(path)
     lo, hi = raw.bounds()
     centre = np.array([0.5 * L, 0.0, 0.5 * B])
-    if seat < 0:
-        raise ValueError(f"bunny_drop: seat must be >= 0 m (how far the base is pushed into the floor), got {seat}")
+    # seat 5 m sank the bunny through the floor ("holds no wall particle"): at most a quarter of its height
+    check("seat", seat, Range(0.0, 0.25 * (hi[1] - lo[1]) * bunny_scale, unit="m (how far the base is pushed into the "
+                              "floor; at most a quarter of the bunny's height)"), who="bunny_drop")
     shift = centre - np.array([0.5 * (lo[0] + hi[0]) * bunny_scale, lo[1] * bunny_scale + seat, 0.5 * (lo[2] + hi[2]) * bunny_scale])
     bunny = load_mesh(path, scale=bunny_scale, translate=shift, name="bunny")
     blo, bhi = bunny.bounds()

@@ -4,6 +4,8 @@ line naming the key, before anything is compiled, and leaves no output folder.""
 import os
 import warnings
 
+import numpy as np
+
 import pytest
 
 from jisph import cli, driver, validate
@@ -220,3 +222,14 @@ def test_a_byte_order_mark_is_read_and_a_bad_checkpoint_named(capsys, tmp_path):
     (d / "scene.toml").write_text('scene = "hydrostatic"\nend_time = 0.1\n[parameters]\ndx = 0.04\n')
     (d / "checkpoint.npz").write_bytes(b"not an npz")
     refused(capsys, tmp_path, ["run", "--resume", str(d)], "not a jisph checkpoint", out=False)
+
+
+def test_the_probes_last_unclear_messages_name_the_problem(capsys, tmp_path):
+    from jisph.losses import make_trace_loss
+
+    refused(capsys, tmp_path, ["run", "bunny", "--set", "end_time=0.01", "parameters.seat=5"], "parameters.seat")
+    refused(capsys, tmp_path, ["run", "bunny", "--set", "end_time=0.01", f"parameters.mesh={tmp_path}"],
+            "is a folder, not a mesh file")
+    t = np.arange(9) * 0.01  # a run of 9 steps, smoothed over 11
+    with pytest.raises(ValueError, match="spans 13 steps, the run has 9"):
+        make_trace_loss("smoothed", t, {0: (t, np.zeros(9))}, 1, time_scale=1.0, pressure_scale=1.0, width=0.02)
