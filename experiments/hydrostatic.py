@@ -144,8 +144,11 @@ def plot(case, results, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4.5), sharey=True)
-    for ax, (boundary, r) in zip(np.atleast_1d(axes), results.items()):
+    # top: the profile against theory; below: its error, which the profile's scale hides (0.1 % is a
+    # line's width there)
+    fig, axes = plt.subplots(2, len(results), figsize=(5 * len(results), 8), sharey=True, squeeze=False)
+    for k, (boundary, r) in enumerate(results.items()):
+        ax, ex = axes[0, k], axes[1, k]
         sc, st = r["scene"], r["state"]
         x, p = np.asarray(st.x), np.asarray(st.p)
         depth = sc.info["floor_y"] + sc.info["depth_volume"] - x[:, 1]
@@ -155,8 +158,13 @@ def plot(case, results, out):
         ax.set_title(f"{case}: {boundary}\nbottom {100 * r['bottom_err_physical']:+.2f} %, RMS {100 * r['rms_err']:.2f} %")
         ax.set_xlabel("pressure (kPa)")
         ax.legend(loc="lower left")
-    np.atleast_1d(axes)[0].set_ylabel(r"depth below the settled surface $H_v - y$ (m)")
-    np.atleast_1d(axes)[0].invert_yaxis()
+        ref = sc.rho0 * 9.81 * sc.info["depth_volume"]
+        ex.plot(100 * (p - sc.rho0 * 9.81 * depth) / ref, depth, ".", ms=2, alpha=0.5)
+        ex.axvline(0.0, color="k", lw=0.8)
+        ex.set_xlabel(r"$(p - \rho g (H_v - y)) / \rho g H_v$ (%)")
+    for row in axes:
+        row[0].set_ylabel(r"depth below the settled surface $H_v - y$ (m)")
+    axes[0, 0].invert_yaxis()
     fig.tight_layout()
     fig.savefig(os.path.join(out, f"pressure_{case}.png"), dpi=110)
     plt.close(fig)

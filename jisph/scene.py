@@ -35,6 +35,9 @@ class Sensor:
     face: float = 0.0  # face size (m); 0 = a point
 
 
+DOMAIN_SLACK = 0.25  # of the domain's extent, per axis: how far outside it an initial particle may lie
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     name: str
@@ -89,10 +92,13 @@ class Scene:
                                                             and np.all(lo < hi)):
             raise ValueError(f"{who}: Scene.domain must be (lo, hi) with {dim} finite numbers each and lo < hi, got "
                              f"{lo.tolist()}, {hi.tolist()}")
-        out = np.any((self.fluid_x < lo - 1e-9) | (self.fluid_x > hi + 1e-9), axis=1)
+        # beyond the domain a particle is only counted in the neighbour search's edge cells (spray does
+        # that); a quarter of the domain's extent beyond it, the scene is wrong (water 3 m above a 1 m tank)
+        reach = DOMAIN_SLACK * (hi - lo)
+        out = np.any((self.fluid_x < lo - reach) | (self.fluid_x > hi + reach), axis=1)
         if out.any():
             k = int(np.argmax(out))
-            raise ValueError(f"{who}: {int(out.sum())} fluid particles lie outside Scene.domain {lo.tolist()} .. "
+            raise ValueError(f"{who}: {int(out.sum())} fluid particles lie far outside Scene.domain {lo.tolist()} .. "
                              f"{hi.tolist()}, the first at {np.round(self.fluid_x[k], 6).tolist()}")
         if self.grid_origin is not None and not (len(self.grid_origin) == dim and np.all(np.isfinite(self.grid_origin))):
             raise ValueError(f"{who}: Scene.grid_origin must be None or {dim} finite numbers, got {self.grid_origin!r}")

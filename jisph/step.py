@@ -21,6 +21,7 @@ be jitted or scanned. ``isph_step`` is one call per stage, in the order of docs/
 """
 from __future__ import annotations
 
+import warnings
 from typing import Callable, NamedTuple
 
 import jax
@@ -39,7 +40,9 @@ from .neighbors import make_neighbor_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
-from .validate import check, check_memory
+from .validate import JisphWarning, check, check_memory
+
+INSIDE_MAX_FRACTION = 0.01  # of the fluid starting inside a solid: above it (and above 2 particles) refused, below a warning
 from .wall_guard import Guard, guard_reach
 
 
@@ -146,10 +149,13 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                         f"jisph.Config(boundary=\"mvmrg\"))")
     dim, dx, rho0 = scene.dim, float(scene.dx), float(scene.rho0)
     inside = fluid_clearance(scene.shapes, scene.fluid_x) < -INSIDE_TOLERANCE
-    if inside.any():  # it would be pushed out at step 1, or run on inside the wall
+    if inside.any():  # a few: the wall guard puts them on the surface at step 1; many: the scene is wrong
         k = int(np.argmax(inside))
-        raise ValueError(f"scene {scene.name!r}: {int(inside.sum())} fluid particles start inside a solid, the first at "
-                         f"{np.round(scene.fluid_x[k], 6).tolist()} (jisph.scenes.fill keeps them dx/2 from every solid)")
+        what = (f"scene {scene.name!r}: {int(inside.sum())} of {scene.n_fluid} fluid particles start inside a solid, "
+                f"the first at {np.round(scene.fluid_x[k], 6).tolist()} (jisph.scenes.fill keeps them dx/2 from every solid)")
+        if inside.sum() > max(2, INSIDE_MAX_FRACTION * scene.n_fluid):
+            raise ValueError(what)
+        warnings.warn(what + "; the wall guard puts them on its surface at the first step", JisphWarning, stacklevel=2)
     kernel = get_kernel(config.kernel, dim)
     dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
     check_dtype(config)

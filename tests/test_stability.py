@@ -48,8 +48,10 @@ def test_the_smallest_and_largest_supported_h_keep_a_tank_still(h_over_dx, h_max
 
 def test_h_above_the_supported_range_is_rejected_naming_the_range():
     sc = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
-    with pytest.raises(ValueError, match=r"h_over_dx = 1\.7.* supported range \[1\.0, 1\.6\]"):
+    with pytest.raises(ValueError, match=r"h_over_dx.* 1\.7|1\.7.*h_over_dx"):  # default_params or make_solver
         jisph.make_solver(sc, jisph.Config(), jisph.default_params(sc, h_over_dx=1.7))
+    with pytest.raises(ValueError, match=r"h_over_dx = 1\.7.* supported range \[1\.0, 1\.6\]"):
+        jisph.make_solver(sc, jisph.Config(), dataclasses.replace(jisph.default_params(sc), h_over_dx=np.float32(1.7)))
     with pytest.raises(ValueError, match=r"Config\.h_over_dx_max = 2\.0 outside the supported range \[1\.0, 1\.6\]"):
         jisph.Config(h_over_dx_max=2.0)
 
