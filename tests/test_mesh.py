@@ -118,7 +118,7 @@ def test_the_bunny_scene_places_the_repaired_bunny_on_the_floor(shared_data):
     assert np.all(scene.fluid_x[:, 1] > scene.info["gate_level"])  # the water starts on the gates
     with pytest.raises(MeshError, match="does not exist"):
         jisph.scenes.bunny_drop(dx=0.04, mesh="no/such/bunny.ply")
-    with pytest.raises(ValueError, match="seat must be >= 0"):
+    with pytest.raises(ValueError, match=r"seat must be in \[0, "):
         jisph.scenes.bunny_drop(dx=0.04, seat=-0.01)
     closed = jisph.scenes.bunny_drop(dx=0.04, lid=True)
     assert [b.name for b in closed.bodies][-1] == "lid" and closed.domain[1][1] == 1.0
