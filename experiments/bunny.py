@@ -61,7 +61,7 @@ def main():
         elif a.resume:
             driver.resume_run(run_dir, progress=True, stream=sys.stderr)
         else:
-            driver.run_spec(spec, run_dir, progress=True, stream=sys.stderr)
+            driver.run_spec(spec, run_dir, progress=True, stream=sys.stderr, overwrite=True)
     except RunFailed as e:
         status = f"failed: {e}"
         print(f"RUN FAILED: {e}", flush=True)

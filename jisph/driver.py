@@ -301,15 +301,16 @@ def _merge(first: History, then: History) -> History:
     return out
 
 
-def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=None) -> RunResult:
+def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=None, overwrite: bool = False) -> RunResult:
     """Run ``spec`` and write its output into ``out_dir`` (default ``default_out_dir(spec)``).
 
     ``progress``: True for the progress line on ``stream`` (default stderr), False for none, or a
-    callable ``(state, diag, elapsed)`` passed to ``simulate``. Raises ``RunFailed`` (after writing
-    what the run had; ``err.out_dir`` says where)."""
+    callable ``(state, diag, elapsed)`` passed to ``simulate``. A folder that holds a run already is
+    refused unless ``overwrite`` (the experiments and notebooks re-run into theirs; ``jisph run`` does
+    not overwrite). Raises ``RunFailed`` (after writing what the run had; ``err.out_dir`` says where)."""
     out_dir = out_dir or default_out_dir(spec)
     check_out_dir(out_dir)
-    for f in (io.RUN_FILE, CHECKPOINT):
+    for f in (io.RUN_FILE, CHECKPOINT) if not overwrite else ():
         if os.path.exists(os.path.join(out_dir, f)):  # it was overwritten without a word
             raise InputError("--out", f"{out_dir}: holds a run already ({f}); choose another folder, remove it, or "
                              f"continue it with `jisph run --resume {out_dir}`")
