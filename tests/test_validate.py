@@ -176,7 +176,7 @@ def test_a_broken_user_scene_is_refused_naming_what(capsys, tmp_path, setting, w
     refused(capsys, tmp_path, ["run", f"{f}:column", "--set", "end_time=0.01", setting], *words)
 
 
-def test_run_level_mistakes_found_by_a_probe_are_refused(capsys, tmp_path):
+def test_run_level_mistakes_are_refused(capsys, tmp_path):
     refused(capsys, tmp_path, HS + ["config.ppe.maxiter=3000000000"], "config.ppe.maxiter", "100000")  # int32 overflow
     refused(capsys, tmp_path, HS + ["sensor_interval=10"], "sensor_interval", "longer than end_time")
     refused(capsys, tmp_path, HS + ['sensors=[{name="s", position=[0.2, 0.0], normal=[0.0, 1.0], face=10.0}]'],
@@ -224,7 +224,7 @@ def test_a_byte_order_mark_is_read_and_a_bad_checkpoint_named(capsys, tmp_path):
     refused(capsys, tmp_path, ["run", "--resume", str(d)], "not a jisph checkpoint", out=False)
 
 
-def test_the_probes_last_unclear_messages_name_the_problem(capsys, tmp_path):
+def test_unclear_messages_name_the_problem(capsys, tmp_path):
     from jisph.losses import make_trace_loss
 
     refused(capsys, tmp_path, ["run", "bunny", "--set", "end_time=0.01", "parameters.seat=5"], "parameters.seat")
