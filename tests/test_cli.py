@@ -196,6 +196,7 @@ def test_failed_run_keeps_its_output_and_exits_nonzero(monkeypatch, tmp_path, ca
     assert os.path.isfile(os.path.join(out, "scene.toml"))
 
 
+@pytest.mark.slow  # a gradient compile; jisph.calibrate itself is tested in test_calibrate.py
 def test_calibrate_fits_writes_history_and_a_loadable_fitted_scene_file(tmp_path, capsys):
     """Two adam iterations on the tiny tank against a bottom-pressure trace rho g (depth): the command
     runs, writes its files, and fitted.toml is a scene file carrying the best parameters."""

@@ -48,7 +48,9 @@ def _check(loss, h=1.3, m=1.0, eps=1e-4, rtol=1e-4, marker=True):
     return float(gh), float(gm)
 
 
-@pytest.mark.parametrize("boundary", ["mvmrg", "pseudo_neumann", "generalised_wall"])
+# the other treatments differ from MVMRG in their wall stage only: their FD windows run under -m slow
+@pytest.mark.parametrize("boundary", ["mvmrg", pytest.param("pseudo_neumann", marks=pytest.mark.slow),
+                                      pytest.param("generalised_wall", marks=pytest.mark.slow)])
 def test_gradient_of_a_still_tank_window_matches_finite_differences(x64, boundary):
     """Every treatment; the generalised wall's pressure has no marker (the marker distance moves only
     the wall velocity of the viscosity, a derivative near round-off), so its h/dx derivative alone."""

@@ -56,7 +56,7 @@ def _still_water_around_a_disc(dx, config):
     return scene, solver, state, hist, top
 
 
-@pytest.mark.parametrize("dx", [0.01, 0.02])
+@pytest.mark.parametrize("dx", [0.01, pytest.param(0.02, marks=pytest.mark.slow)])
 def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure(dx):
     """From the hydrostatic state the first step's PPE (divergence source only) returns it: within
     3 % of rho0 g dx at every particle. Without the hydrostatic-consistency term the 10 mm case was 450 Pa off (rho0 g dx = 98
@@ -76,6 +76,7 @@ def test_first_step_around_a_curved_off_grid_body_keeps_the_hydrostatic_pressure
     assert not np.any(np.asarray(state.surface)[near])  # no particle next to the disc is "free surface"
 
 
+@pytest.mark.slow  # 1 s of still water (the first step above runs by default)
 def test_still_water_around_a_curved_off_grid_body_stays_at_rest():
     """The pressure on the disc's surface (its first-layer wall values carried to their surface points)
     against rho g (depth below the water's surface at the end: the top particle + dx/2; the lattice

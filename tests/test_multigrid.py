@@ -230,6 +230,7 @@ def _masked(p):
     return dict(p, a=jnp.where(p["interior"][:, None] & interior_j, p["a"], 0.0))
 
 
+@pytest.mark.slow  # the step's refresh schedule is tested above
 def test_operators_kept_from_an_earlier_matrix_precondition_a_later_one():
     """PressureOptions.multigrid_refresh: the grids' operators of one matrix reused for another (the particles
     moved: every lattice particle jittered anew, and all of them 0.6 dx along x) give a symmetric

@@ -1,5 +1,6 @@
 """Every notebook in notebooks/ runs top to bottom at its small size (JISPH_NOTEBOOK_SMALL=1), each in
-its own process through notebooks/execute.py, as CI promises; the runner itself fails on a failing cell."""
+its own process through notebooks/execute.py (02 by default, all three with -m slow); the runner
+itself fails on a failing cell."""
 import glob
 import importlib.util
 import json
@@ -22,7 +23,12 @@ def test_the_three_notebooks_are_there():
     assert names == ["01_boundary_treatments.ipynb", "02_lobovsky_dam_break.ipynb", "03_gradients_calibration.ipynb"]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
+# 01 and 03 take 80 and 160 s at their small size (compiling sweeps and gradients): -m slow; 02 runs by default
+SLOW_NOTEBOOKS = {"01_boundary_treatments.ipynb", "03_gradients_calibration.ipynb"}
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.slow) if os.path.basename(p) in SLOW_NOTEBOOKS
+                                  else p for p in NOTEBOOKS], ids=os.path.basename)
 def test_notebook_runs_top_to_bottom(path, tmp_path):
     if os.path.basename(path) in NEEDS_DATA and not os.path.isdir(SHARED):
         pytest.skip("../shared/data not present")

@@ -118,7 +118,7 @@ def test_packing_is_cached_reported_and_only_where_needed(tmp_path, monkeypatch)
         jisph.Config(packing={"mode": "always"})
 
 
-@pytest.mark.parametrize("offset", [0.1, 0.3, 0.5])
+@pytest.mark.parametrize("offset", [pytest.param(0.1, marks=pytest.mark.slow), 0.3, pytest.param(0.5, marks=pytest.mark.slow)])
 def test_off_grid_tank_bed_layer_rests_half_a_spacing_above_the_floor(offset):
     """Still water 0.12 m deep at dx = 20 mm, the tank offset from the wall grid: after 0.6 s the bed
     layer over the middle of the floor rests at dx/2 +- 0.1 dx above the true floor, the floor reads

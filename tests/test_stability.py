@@ -32,7 +32,7 @@ def test_an_isolated_particle_falls_freely_and_lands_without_a_kick():
     assert np.all(hist.array("finite"))
 
 
-@pytest.mark.parametrize("h_over_dx, h_max", [(1.0, 1.6), (1.6, 1.6)])
+@pytest.mark.parametrize("h_over_dx, h_max", [pytest.param(1.0, 1.6, marks=pytest.mark.slow), (1.6, 1.6)])
 def test_the_smallest_and_largest_supported_h_keep_a_tank_still(h_over_dx, h_max):
     """h/dx 1.0 and 1.6, the ends of the supported range (h/dx 2.0 let the 10 mm tank drift to 0.08
     m/s within 2 s: experiments/stability.py --full)."""
