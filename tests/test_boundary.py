@@ -66,7 +66,8 @@ def test_each_treatment_holds_the_still_tank_at_its_documented_error(name):
     assert np.all(hist.array("cg_residual") < 1e-3)
 
 
-@pytest.mark.parametrize("name", sorted(BOUNDARIES))
+# MVMRG by default; the other treatments' dam breaks under -m slow (their still tanks run above)
+@pytest.mark.parametrize("name", [n if n == "mvmrg" else pytest.param(n, marks=pytest.mark.slow) for n in sorted(BOUNDARIES)])
 def test_each_treatment_runs_a_short_dam_break_behind_the_ritter_front(name):
     """The 2-D Lobovsky dam break without gate, dx = 20 mm, to t* = 1.5: finite, no particle inside a
     solid, and the front behind the shallow-water (Ritter) front x0 + 2 sqrt(gH) t, which neglects

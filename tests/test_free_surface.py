@@ -4,6 +4,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jisph
 from jisph.geometry import Box
@@ -62,6 +63,7 @@ def test_spray_beside_a_vertical_wall_falls_freely():
     np.testing.assert_allclose(np.asarray(state.x[k:, 0]), spray[:, 0], atol=1e-3 * dx)  # not pushed off the wall
 
 
+@pytest.mark.slow  # free fall is checked by default beside a wall (above)
 def test_drops_under_a_lid_fall_freely():
     """Drops touching a lid (0.5 dx under it: a lone one, a pair side by side) and one 1.5 dx under it,
     at rest, 0.2 m above the water of a closed tank: all fall as in free fall. A ceiling's hydrostatic

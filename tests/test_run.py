@@ -7,6 +7,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jisph
 
@@ -32,6 +33,7 @@ def test_overflow_reallocates_and_matches_an_ample_list():
     np.testing.assert_allclose(np.asarray(out.p), np.asarray(ref.p), rtol=1e-4, atol=1e-2)
 
 
+@pytest.mark.slow  # float64 steps run by default in the gradient checks (test_gradients.py)
 def test_float64_matches_float32():
     scene = _small_tank()
     p32 = jisph.default_params(scene)
