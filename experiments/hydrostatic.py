@@ -123,19 +123,34 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     )
 
 
+def settled_surface(x, dx):
+    """The free surface's height: the median over columns of dx x dx (x, z) of the top particle's
+    height, plus dx/2 (as the Dirichlet value says; the same as experiments/bunny.py)."""
+    cols = np.floor(x[:, [0, 2]] / dx).astype(int)
+    _, col = np.unique(cols, axis=0, return_inverse=True)
+    tops = np.full(col.max() + 1, -np.inf)
+    np.maximum.at(tops, col.ravel(), x[:, 1])
+    return float(np.median(tops)) + 0.5 * dx
+
+
 def sphere_pressure(scene, solver, state, depth_volume):
     """The sphere's first-layer wall pressures carried to their surface points against rho g (depth
-    below the settled surface, floor + H_v), over the wet ones: median and 90th percentile of the
-    relative error's magnitude."""
+    below the settled surface), over the wet ones: median and 90th percentile of the relative error's
+    magnitude, against the water's surface where it lies (``settled_surface``) and against
+    floor + H_v. The two differ by the volume the water holds at the lattice's density."""
     w = solver.walls
     sel = (w.body == 1) & (w.depth <= scene.dx)
     pw = wall_surface_pressure(np.asarray(state.p_wall)[sel], w.depth[sel], w.normal[sel], scene.rho0, scene.gravity)
     surf = w.x[sel] + w.depth[sel, None] * w.normal[sel]
-    depth = scene.info["floor_y"] + depth_volume - surf[:, 1]
     ok = pw != 0.0
-    rel = pw[ok] / (scene.rho0 * 9.81 * depth[ok]) - 1.0
-    return dict(sphere_n=int(ok.sum()), sphere_dry=int((~ok).sum()), sphere_median_err=float(np.median(rel)),
-                sphere_p90_abs_err=float(np.percentile(np.abs(rel), 90)))
+    out = dict(sphere_n=int(ok.sum()), sphere_dry=int((~ok).sum()))
+    y_s = settled_surface(np.asarray(state.x, float), scene.dx)
+    out["surface_minus_h_v_mm"] = 1e3 * (y_s - scene.info["floor_y"] - depth_volume)
+    for tag, top in (("", y_s), ("_h_v", scene.info["floor_y"] + depth_volume)):
+        rel = pw[ok] / (scene.rho0 * 9.81 * (top - surf[ok, 1])) - 1.0
+        out["sphere_median_err" + tag] = float(np.median(rel))
+        out["sphere_p90_abs_err" + tag] = float(np.percentile(np.abs(rel), 90))
+    return out
 
 
 def plot(case, results, out):
@@ -207,7 +222,9 @@ def main(argv=None):
                   + (f"packed in {r['packing_iterations']} it ({r['packing_s']:.0f} s, gap {r['packing_gap_dx'][0]:.2f} -> "
                      f"{r['packing_gap_dx'][1]:.2f} dx)  " if r['packed'] else "")
                   + (f"sphere median {100 * r['sphere_median_err']:+.2f} % p90 {100 * r['sphere_p90_abs_err']:.2f} % "
-                     f"({r['sphere_n']} wet, {r['sphere_dry']} dry)  " if "sphere_n" in r else "")
+                     f"(against floor + H_v {100 * r['sphere_median_err_h_v']:+.2f} / {100 * r['sphere_p90_abs_err_h_v']:.2f} %; "
+                     f"surface {r['surface_minus_h_v_mm']:+.2f} mm from it; {r['sphere_n']} wet, {r['sphere_dry']} dry)  "
+                     if "sphere_n" in r else "")
                   + f"max|u| {r['max_speed_last']:.4f} m/s (limit {r['speed_limit']:.4f})  inside {r['particles_inside_solid']}  "
                   f"{r['steps_per_s']:6.1f} steps/s  CG {r['mean_cg']:5.1f} it/step  "
                   f"N {r['n_fluid']}+{r['n_wall']}", flush=True)
@@ -216,10 +233,11 @@ def main(argv=None):
         json.dump(rows, f, indent=1)
     with open(os.path.join(a.out, "summary.md"), "w") as f:
         f.write("| case | treatment | bottom (H) | bottom (H_v) | floor wall (H_v) | RMS (H_v) | largest speed (m/s) | "
-                "bed (dx) | packed | sphere median / p90 | inside solid | steps/s | CG it/step |\n")
+                "bed (dx) | packed | sphere median / p90 (settled surface) | inside solid | steps/s | CG it/step |\n")
         f.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
-            sph = (f"{100 * r['sphere_median_err']:+.2f} / {100 * r['sphere_p90_abs_err']:.2f} %" if "sphere_n" in r else "")
+            sph = (f"{100 * r['sphere_median_err']:+.2f} / {100 * r['sphere_p90_abs_err']:.2f} % (floor + H_v: "
+                   f"{100 * r['sphere_median_err_h_v']:+.2f} / {100 * r['sphere_p90_abs_err_h_v']:.2f} %)" if "sphere_n" in r else "")
             f.write(f"| {r['case']} | {r['boundary']} | {100 * r['bottom_err_physical']:+.3f} % | "
                     f"{100 * r['bottom_err_volume_depth']:+.3f} % | {100 * r['floor_wall_err_volume_depth']:+.3f} % | "
                     f"{100 * r['rms_err']:.3f} % | {r['max_speed_last']:.4f} | {r['bed_height_dx']:.3f} | "

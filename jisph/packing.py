@@ -43,6 +43,12 @@ PACKING_MODES = ("auto", "on", "off")
 # the lid's move per iteration, as a fraction of the move that would bring the water's mean density to
 # the lattice's at once (the water below follows over tens of iterations)
 LID_RATE = 0.1
+# The least distance of a packed particle from a solid (dx), enforced once packed. The relaxation
+# leaves a few particles nearer (0.30 dx along the 45-degree slope at 10 mm, where its images read a
+# little short); there one slid down the slope at 0.045 m/s after 1.4 s. Moved out to 0.45 dx: 0.015
+# m/s; to 0.5 dx: 0.019; to 0.5 dx after every 50 iterations the water drew them back to 0.29 dx
+# (experiments/hydrostatic.py --cases 2d_slope_45).
+CLEARANCE = 0.45
 # a cached fill is reused only by the same packing code (this file's text is part of the key)
 _SOURCE = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
@@ -242,8 +248,8 @@ def fixed_points(scene, walls, kernel, h, images=None):
 def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: PackingOptions):
     """The packed fluid positions (n, dim) and a report: iterations; before and after, the residual
     (max h |grad C|, and its mean), the density error (``density_error``) and the widest gap along a
-    wall (``fill_gaps``, dx); the largest move (dx); how many particles ended within dx/4 of a solid
-    and were moved out; wall time."""
+    wall (``fill_gaps``, dx); the largest move (dx); how many particles ended within ``CLEARANCE`` dx of a
+    solid and were moved out to it; wall time."""
     t0 = time.perf_counter()
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     dx, dim, n = float(scene.dx), scene.dim, scene.n_fluid
@@ -339,19 +345,7 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
         done += chunk
         res = float(r[-1])
     xp = np.array(x, float)
-    # nothing may end up in a solid or within dx/4 of it: such particles are moved out along the normal
-    # (again, while one moved out of a face is still too close to another: the corners of a box)
-    put_back = np.zeros(n, bool)
-    for _ in range(3):
-        moved = False
-        for shape in scene.shapes:
-            phi, nrm = shape.distance(xp)
-            close = phi < 0.25 * dx - 1e-9 * dx
-            xp[close] += (0.25 * dx - phi[close])[:, None] * nrm[close]
-            put_back |= close
-            moved |= bool(close.any())
-        if not moved:
-            break
+    xp, put_back = _clear_of_walls(xp, scene.shapes, CLEARANCE * dx)
     x = jnp.asarray(xp, dtype)
     nbrs = search.allocate(points(x, lid), extra_capacity=8)
     g1 = _residual(x, points(x, lid), nbrs, n, kernel, h, volumes)
@@ -365,6 +359,24 @@ def relax(scene, walls, fixed, fixed_volume, n_air, gap, kernel, h, options: Pac
                   gap_dx=float(np.max(fill_gaps(xp, walls, dx, scene.gravity, scene.shapes), initial=0.0)) / dx,
                   air_points=n_air, gap_volume=float(gap), surface_moved_dx=float(lid) / dx, seconds=time.perf_counter() - t0)
     return xp, report
+
+
+def _clear_of_walls(x, shapes, clearance):
+    """``x`` with every particle closer than ``clearance`` to a solid moved out along its normal (again,
+    while one moved off one face is still too close to another: the corners of a box), and which moved."""
+    x = np.array(x, float)
+    moved_any = np.zeros(len(x), bool)
+    for _ in range(3):
+        moved = False
+        for shape in shapes:
+            phi, nrm = shape.distance(x)
+            close = phi < clearance * (1.0 - 1e-9)
+            x[close] += (clearance - phi[close])[:, None] * nrm[close]
+            moved_any |= close
+            moved |= bool(close.any())
+        if not moved:
+            break
+    return x, moved_any
 
 
 def pack(scene, walls, kernel, h, options: PackingOptions, images=None):

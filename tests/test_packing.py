@@ -84,9 +84,11 @@ def test_packed_sloped_tank_fills_the_gaps_and_rests_at_the_lattice_density(tmp_
     rep = solver.packing
     assert rep is not None and rep["cached"] is None
     assert rep["gap_start_dx"] > 0.7 and rep["gap_dx"] < 0.6, rep
-    assert rep["put_back"] == 0 and rep["residual_mean"] < 0.2 * rep["residual_mean_start"], rep
+    # the mean residual after the last move (particles within packing.CLEARANCE of the slope moved out
+    # to it): 0.26 of the fill's, 0.11 with no particle moved (the clearance at dx/4)
+    assert rep["residual_mean"] < 0.3 * rep["residual_mean_start"], rep
     assert inside_count(body_clearance(scene.bodies, solver.scene.fluid_x))[0] == 0
-    assert fluid_clearance(scene.shapes, solver.scene.fluid_x).min() > 0.25 * dx
+    assert fluid_clearance(scene.shapes, solver.scene.fluid_x).min() > (packing.CLEARANCE - 1e-6) * dx
     x0 = np.asarray(solver.scene.fluid_x, float)
     packed = _density_ratio(x0, scene, solver.walls, 1.3 * dx)[x0[:, 1] < x0[:, 1].max() - 2.6 * dx]
     assert abs(np.mean(packed) - 1.0) < 1e-3, np.mean(packed)
