@@ -1,7 +1,7 @@
-"""Execute notebooks top to bottom without Jupyter (what CI does), failing on the first failing cell.
+"""Execute notebooks top to bottom without Jupyter (what the tests do), failing on the first failing cell.
 
     python notebooks/execute.py                      # every notebook here, at their default size
-    python notebooks/execute.py --small 01_*.ipynb   # JISPH_NOTEBOOK_SMALL=1: the quick size CI uses
+    python notebooks/execute.py --small 01_*.ipynb   # JISPH_NOTEBOOK_SMALL=1: the quick size the tests use
 
 Each notebook's code cells run in order in one fresh namespace (matplotlib on its non-interactive
 backend, figures closed after each cell); a failing cell is reported with its number and source line
@@ -57,7 +57,7 @@ def execute(path) -> bool:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("notebooks", nargs="*", help="default: every *.ipynb beside this script")
-    ap.add_argument("--small", action="store_true", help="set JISPH_NOTEBOOK_SMALL=1 (the size CI runs)")
+    ap.add_argument("--small", action="store_true", help="set JISPH_NOTEBOOK_SMALL=1 (the size the tests run)")
     a = ap.parse_args(argv)
     if a.small:
         os.environ["JISPH_NOTEBOOK_SMALL"] = "1"
