@@ -44,9 +44,9 @@ PACKING_MODES = ("auto", "on", "off")
 # the lattice's at once (the water below follows over tens of iterations)
 LID_RATE = 0.1
 # The least distance of a packed particle from a solid (dx), enforced once packed. The relaxation
-# leaves a few particles nearer (0.30 dx along the 45-degree slope at 10 mm, where its images read a
-# little short); there one slid down the slope at 0.045 m/s after 1.4 s. Moved out to 0.45 dx: 0.015
-# m/s; to 0.5 dx: 0.019; to 0.5 dx after every 50 iterations the water drew them back to 0.29 dx
+# leaves a few particles nearer (0.30 dx along the 45-degree slope at 10 mm); there one slid down the
+# slope at 0.045 m/s after 1.4 s. Moved out to 0.45 dx: 0.015
+# m/s; to 0.5 dx: 0.019; to 0.5 dx after every 50 iterations the step drew them back to 0.29 dx
 # (experiments/hydrostatic.py --cases 2d_slope_45).
 CLEARANCE = 0.45
 # a cached fill is reused only by the same packing code (this file's text is part of the key)
