@@ -33,7 +33,7 @@ from jisph.geometry import body_clearance, inside_count
 from jisph.plotting import plot_run
 from jisph.run import RunFailed, enable_compilation_cache
 from jisph.scenefile import load_scene_file
-from jisph.sensors import wall_surface_pressure
+from jisph.sensors import settled_surface, wall_surface_pressure
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -132,19 +132,13 @@ def bunny_pressure(snap, sel, scene, walls=None):
     free surface's height. The snapshot's wall pressure is the marker value carried to the wall
     particle, inside the bunny (up to 0.75 dx); with ``walls`` (the solver's) it is carried back to
     the particle's surface point (jisph.sensors.wall_surface_pressure; the bunny is at rest, so
-    g - a_w = g), without them it is returned as stored. The free surface: the median over columns of
-    dx x dx (x, z) of the top fluid particle's height, plus dx/2 (the physical surface lies dx/2 above
-    the top particle centres, as the Dirichlet value says); a high percentile of all heights picked
-    the bumps of a ragged surface and drops left under the lid (1 cm high, 5 % at the bunny's depth)."""
-    x = snap["x"][snap["kind"] == 0]
-    cols = np.floor(x[:, [0, 2]] / scene.dx).astype(int)
-    _, col = np.unique(cols, axis=0, return_inverse=True)
-    tops = np.full(col.max() + 1, -np.inf)
-    np.maximum.at(tops, col.ravel(), x[:, 1])
+    g - a_w = g), without them it is returned as stored. The free surface: jisph.sensors.settled_surface
+    (a high percentile of all heights picked drops left under the lid: 1 cm high, 5 % at the bunny's
+    depth)."""
     pw = snap["p"][snap["kind"] == 1][sel]
     if walls is not None:
         pw = wall_surface_pressure(pw, walls.depth[sel], walls.normal[sel], scene.rho0, scene.gravity)
-    return pw, float(np.median(tops)) + 0.5 * scene.dx
+    return pw, settled_surface(snap["x"][snap["kind"] == 0], scene.dx)
 
 
 def compare_hydrostatic(pw, free, surf, scene):

@@ -30,7 +30,7 @@ import numpy as np
 
 import jisph
 from jisph.geometry import body_clearance, inside_count
-from jisph.sensors import wall_surface_pressure
+from jisph.sensors import settled_surface, wall_surface_pressure
 
 # the wall treatments compared (a registered name, or a table with the treatment's options): the
 # seed paper's pseudo-Neumann with its plain marker value shows its Fig. 7-8 deficit
@@ -123,20 +123,10 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
     )
 
 
-def settled_surface(x, dx):
-    """The free surface's height: the median over columns of dx x dx (x, z) of the top particle's
-    height, plus dx/2 (as the Dirichlet value says; the same as experiments/bunny.py)."""
-    cols = np.floor(x[:, [0, 2]] / dx).astype(int)
-    _, col = np.unique(cols, axis=0, return_inverse=True)
-    tops = np.full(col.max() + 1, -np.inf)
-    np.maximum.at(tops, col.ravel(), x[:, 1])
-    return float(np.median(tops)) + 0.5 * dx
-
-
 def sphere_pressure(scene, solver, state, depth_volume):
     """The sphere's first-layer wall pressures carried to their surface points against rho g (depth
     below the settled surface), over the wet ones: median and 90th percentile of the relative error's
-    magnitude, against the water's surface where it lies (``settled_surface``) and against
+    magnitude, against the water's surface where it lies (``jisph.sensors.settled_surface``) and against
     floor + H_v. The two differ by the volume the water holds at the lattice's density."""
     w = solver.walls
     sel = (w.body == 1) & (w.depth <= scene.dx)

@@ -310,7 +310,7 @@ def run_spec(spec: RunSpec, out_dir: str | None = None, progress=True, stream=No
     not overwrite). Raises ``RunFailed`` (after writing what the run had; ``err.out_dir`` says where)."""
     out_dir = out_dir or default_out_dir(spec)
     check_out_dir(out_dir)
-    for f in (io.RUN_FILE, CHECKPOINT) if not overwrite else ():
+    for f in () if overwrite else (io.RUN_FILE, CHECKPOINT):
         if os.path.exists(os.path.join(out_dir, f)):  # it was overwritten without a word
             raise InputError("--out", f"{out_dir}: holds a run already ({f}); choose another folder, remove it, or "
                              f"continue it with `jisph run --resume {out_dir}`")

@@ -133,3 +133,16 @@ def wall_surface_pressure(p_wall, depth, normal, rho0, accel):
     step = np.asarray(depth, float)[:, None] * np.asarray(normal, float)  # X_s - X_w
     a = np.broadcast_to(np.asarray(accel, float), step.shape)
     return np.where(p_wall == 0.0, 0.0, p_wall + rho0 * np.sum(a * step, axis=-1))
+
+
+def settled_surface(x, dx):
+    """The height (y) of a 3-D body of water's free surface at rest (numpy, m): the median over columns
+    of dx x dx (x, z) of the top particle's height, plus dx/2 (the physical surface lies dx/2 above the
+    top particle centres, as the Dirichlet value says). A high percentile of all heights would pick
+    the bumps of a ragged surface and drops left under a lid."""
+    x = np.asarray(x, float)
+    cols = np.floor(x[:, [0, 2]] / dx).astype(int)
+    _, col = np.unique(cols, axis=0, return_inverse=True)
+    tops = np.full(col.max() + 1, -np.inf)
+    np.maximum.at(tops, col.ravel(), x[:, 1])
+    return float(np.median(tops)) + 0.5 * dx

@@ -41,9 +41,9 @@ from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .state import Diagnostics, Params, State
 from .validate import JisphWarning, check, check_memory
+from .wall_guard import Guard, guard_reach
 
 INSIDE_MAX_FRACTION = 0.01  # of the fluid starting inside a solid: above it (and above 2 particles) refused, below a warning
-from .wall_guard import Guard, guard_reach
 
 
 class Solver(NamedTuple):
