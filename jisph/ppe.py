@@ -24,16 +24,23 @@ class PressureOptions:
     least 2) and kept in ``State.multigrid`` in between; the particle level always uses the step's
     own matrix, so the solve converges to the same tolerance and only the iteration count changes
     (1: every step; 2-D dam break at dx = 5 mm to t* 7: 10 took 191 s, 12.5 CG iterations per step,
-    against 200-203 s, 11.9, with 1)."""
+    against 200-203 s, 11.9, with 1).
+    solver: ``"pcg"`` (the own PCG loop, ``jisph.pressure.solve``: it counts its iterations) or
+    ``"jax_scipy"`` (``jax.scipy.sparse.linalg.cg`` with the same tolerance and preconditioner; it
+    reports -1 iterations, so the multigrid's operators are then re-assembled every
+    ``multigrid_refresh`` steps only)."""
 
     tol: float = 1e-5
     maxiter: int = 500
     preconditioner: str = "multigrid"
     multigrid_refresh: int = 10
+    solver: str = "pcg"
 
     def __post_init__(self):
         if self.preconditioner not in PRECONDITIONERS:
             raise ValueError(f"ppe.preconditioner = {self.preconditioner!r} is not one of {list(PRECONDITIONERS)}")
+        if self.solver not in pressure.SOLVERS:
+            raise ValueError(f"ppe.solver = {self.solver!r} is not one of {list(pressure.SOLVERS)}")
         if not (self.tol > 0 and self.tol < 1):
             raise ValueError(f"ppe.tol must be in (0, 1), got {self.tol}")
         # both are int32 inside the compiled step (3e9 overflowed there)
@@ -132,7 +139,7 @@ def solver(options: PressureOptions, system: System, idx_fluid, precond: Precond
 
     def solve(rhs, p0):
         b = jnp.where(system.interior, rhs, system.diag * system.p_surface)
-        return pressure.solve(matvec, b, p0, system.diag, tol=options.tol, maxiter=options.maxiter,
+        return pressure.SOLVERS[options.solver](matvec, b, p0, system.diag, tol=options.tol, maxiter=options.maxiter,
                               precond=precond.apply)
 
     return solve

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import jax.scipy.sparse.linalg  # noqa: F401 (solve_jax_scipy)
 from jax import lax
 
 
@@ -83,4 +85,31 @@ def solve(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000, precond=None):
     return x, info
 
 
-__all__ = ["solve", "SolveInfo"]
+def solve_jax_scipy(matvec, b, x0, diag, tol=1e-6, atol=0.0, maxiter=1000, precond=None):
+    """The same solve by ``jax.scipy.sparse.linalg.cg`` (the project design's named solver), with the
+    same stopping rule (|r| <= max(tol |b|, atol)), preconditioner (Jacobi with ``diag`` if None) and
+    warm start. Its derivative is implicit as for ``solve``, the adjoint solve again by that cg but
+    from zero: called plainly, that library's own derivative restarts the adjoint solve from the
+    forward warm start (a pressure, Pa, against a cotangent), and on a dam break's first 6 steps its
+    d(loss)/d(h/dx) was 6.5e-6 off the central difference against 5e-9 for ``solve`` (float64, tol
+    1e-12). It does not count its iterations: SolveInfo.iterations is -1; the true relative residual
+    is computed after the solve as for ``solve``. tests/test_pressure.py checks it against ``solve``."""
+    inv_diag = lax.stop_gradient(1.0 / jnp.where(diag > 0, diag, 1.0))
+    m = precond if precond is not None else (lambda r: inv_diag * r)
+    x0 = lax.stop_gradient(x0)
+
+    def cg(mv, rhs, start):
+        x, _ = jax.scipy.sparse.linalg.cg(mv, rhs, x0=start, tol=tol, atol=atol, maxiter=maxiter, M=m)
+        r = rhs - mv(x)
+        res = jnp.sqrt(jnp.vdot(r, r)) / jnp.maximum(jnp.sqrt(jnp.vdot(rhs, rhs)), jnp.finfo(rhs.dtype).tiny)
+        return x, SolveInfo(jnp.asarray(-1, jnp.int32), res)
+
+    return lax.custom_linear_solve(matvec, b, solve=lambda mv, rhs: cg(mv, rhs, x0),
+                                   transpose_solve=lambda mv, rhs: cg(mv, rhs, jnp.zeros_like(rhs)),
+                                   symmetric=True, has_aux=True)
+
+
+SOLVERS = {"pcg": solve, "jax_scipy": solve_jax_scipy}
+
+
+__all__ = ["solve", "solve_jax_scipy", "SOLVERS", "SolveInfo"]

@@ -52,3 +52,37 @@ def test_iteration_cap_is_visible_in_the_residual():
     b = jnp.ones(60, jnp.float32)
     _, info = solve(lambda v: a @ v, b, jnp.zeros(60), jnp.ones(60), tol=1e-12, maxiter=2)
     assert int(info.iterations) == 2 and float(info.residual) > 1e-6
+
+
+def test_jax_scipy_cg_gives_the_own_pcg_pressure_and_gradient():
+    """``ppe.solver="jax_scipy"`` (jax.scipy.sparse.linalg.cg) against the own PCG on the PPEs of a
+    dam break's first steps (moving gate), float64: the same pressure and the same d(loss)/d(h/dx),
+    both solves converged to 1e-12."""
+    import jisph
+
+    jax.config.update("jax_enable_x64", True)
+    try:
+        scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.04, water_height=0.3)
+        p0 = jisph.default_params(scene)
+        out = {}
+        for name in ("pcg", "jax_scipy"):
+            cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-12, "maxiter": 3000, "preconditioner": "jacobi",
+                                                     "solver": name})
+            solver = jisph.make_solver(scene, cfg, p0)
+            st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+
+            def loss(h, solver=solver, st0=st0):
+                s, d = jisph.rollout(solver.step, st0, p0.replace(h_over_dx=h), 6)
+                return jnp.mean(s.p**2) / (scene.rho0 * 9.81 * 0.1) ** 2, (s.p, d.cg_residual)
+
+            (val, (p, res)), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(jnp.asarray(1.3))
+            assert float(jnp.max(res)) < 1e-11
+            out[name] = (np.asarray(p), float(g))
+        p_own, g_own = out["pcg"]
+        p_js, g_js = out["jax_scipy"]
+        assert np.max(np.abs(p_own)) > 100.0  # a real pressure field (Pa)
+        np.testing.assert_allclose(p_js, p_own, rtol=0, atol=1e-8 * np.max(np.abs(p_own)))
+        assert abs(g_own) > 1e-6
+        np.testing.assert_allclose(g_js, g_own, rtol=1e-7)
+    finally:
+        jax.config.update("jax_enable_x64", False)
