@@ -15,7 +15,8 @@ class StepContext:
     Attributes: dtype, dx, dt, h, x, u (u^n), pf (fluid-row pairs, ``operators.Pairs``), L
     (renormalisation), a_all (Laplacian coefficients), v_all (neighbour volumes), idx_fluid_only,
     idx_wall_local, is_wall_j, surface, config (``jisph.Config``), and the wall data (table, markers,
-    wall_u, wall_n, wall_depth, walls: ``jisph.walls.WallOptions``)."""
+    wall_u, wall_n, wall_depth, walls: ``jisph.walls.WallOptions``), space (``jisph.space.Space``
+    of a periodic scene, None in free space: pair vectors by ``jisph.space.displacement``)."""
 
     def __init__(self, **kw):
         self.__dict__.update(kw)

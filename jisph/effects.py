@@ -16,6 +16,7 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 
 from . import operators as ops
+from .space import displacement
 from .validate import InputError, advise, check
 
 
@@ -109,7 +110,7 @@ def particle_collision(min_distance: float = 0.5) -> Effect:
         r_min = prm["min_distance"] * ctx.dx
         j = ctx.idx_fluid_only
         valid = j < n
-        xij = x_new[:, None, :] - ops.gather(x_new, j)  # from j to i
+        xij = displacement(getattr(ctx, "space", None), x_new[:, None, :], ops.gather(x_new, j))  # from j to i
         r = jnp.sqrt(jnp.sum(xij * xij, -1) + (1e-12 * ctx.dx) ** 2)
         i = jnp.arange(n)[:, None]
         lo, hi = jnp.minimum(i, j), jnp.maximum(i, j)

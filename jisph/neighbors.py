@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .space import displacement
+
 
 @dataclasses.dataclass(frozen=True)
 class NeighborList:
@@ -67,13 +69,25 @@ class NeighborSearch(NamedTuple):
     """How to build and update the list; settled when the step is built."""
 
     lo: tuple  # grid origin (floats: the search is hashable, a static argument of the jitted build)
-    cell: float  # cell size ((cutoff + skin) / reach)
+    cell: tuple  # cell size per axis ((cutoff + skin) / reach; along a periodic axis the box's side / cells)
     shape: tuple  # cells per axis
     reach: int  # a row's candidates lie within this many cells per axis
     cutoff: float
     skin: float
     n_rows: int | None  # rows for the first n_rows points (None: all)
     capacity_multiplier: float
+    space: object = None  # a periodic jisph.space.Space: cells wrap along its periodic axes (None: free)
+
+    def _periodic(self):
+        return np.asarray(self.space.periodic if self.space is not None else (False,) * len(self.shape))
+
+    def _cells(self, points, xp=jnp):
+        """Each point's cell per axis: clamped into the grid, wrapped along periodic axes."""
+        shape = np.asarray(self.shape)
+        c = xp.floor((points - xp.asarray(self.lo, points.dtype)) / xp.asarray(self.cell, points.dtype)).astype(xp.int32)
+        if self.space is not None:
+            c = xp.where(self._periodic(), xp.mod(c, shape), c)
+        return xp.clip(c, 0, shape - 1)
 
     def _rows(self, n_points):
         return n_points if self.n_rows is None else self.n_rows
@@ -86,8 +100,7 @@ class NeighborSearch(NamedTuple):
         cell by cell and by index within a cell."""
         n, dim = points.shape
         shape = jnp.asarray(self.shape, jnp.int32)
-        c = jnp.floor((points - jnp.asarray(self.lo, points.dtype)) / self.cell).astype(jnp.int32)
-        c = jnp.clip(c, 0, shape - 1)
+        c = self._cells(points)
         strides = np.cumprod((1,) + tuple(self.shape[:0:-1]))[::-1].astype(np.int32)
         lin = jnp.sum(c * jnp.asarray(strides), axis=1)
         n_cells = int(np.prod(self.shape))
@@ -100,13 +113,15 @@ class NeighborSearch(NamedTuple):
         k = self.reach
         offs = np.stack(np.meshgrid(*([np.arange(-k, k + 1)] * dim), indexing="ij"), -1).reshape(-1, dim).astype(np.int32)
         cn = c[:m, None, :] + jnp.asarray(offs)[None]  # (m, C, dim)
+        if self.space is not None:  # the cells across a periodic face (shape >= 2 reach + 1: none twice)
+            cn = jnp.where(self._periodic(), jnp.mod(cn, shape), cn)
         inside = jnp.all((cn >= 0) & (cn < shape), axis=-1)
         lin_n = jnp.sum(jnp.clip(cn, 0, shape - 1) * jnp.asarray(strides), axis=-1)
         st = starts[lin_n]
         cnt = jnp.where(inside, counts[lin_n], 0)
         slot = jnp.arange(cell_capacity, dtype=jnp.int32)
         at = jnp.clip(st[..., None] + slot, 0, n - 1)  # (m, C, cell_capacity)
-        d = points[order][at] - points[:m, None, None, :]
+        d = displacement(self.space, points[order][at], points[:m, None, None, :])
         keep = ((slot < jnp.minimum(cnt, cell_capacity)[..., None]) & (jnp.sum(d * d, -1) < (self.cutoff + self.skin) ** 2)
                 & (at != rank[:m, None, None]))
         # a cell's points are sorted by index (stable sort), so its first slots hold the row points
@@ -150,7 +165,7 @@ class NeighborSearch(NamedTuple):
         state to t* 7 without a re-allocation)."""
         points = jnp.asarray(points)
         n = points.shape[0]
-        c = np.clip(np.floor((np.asarray(points) - self.lo) / self.cell).astype(np.int64), 0, np.asarray(self.shape) - 1)
+        c = self._cells(np.asarray(points, np.float64), np)
         _, per_cell = np.unique(c, axis=0, return_counts=True)
         cell_capacity = int(math.ceil(per_cell.max() * self.capacity_multiplier)) + 1 + extra_capacity // 4
         m = self._rows(n)
@@ -165,7 +180,7 @@ class NeighborSearch(NamedTuple):
     def update(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: the same list if no point moved more than skin/2 since the last build, else a
         rebuild with the same capacities."""
-        moved = jnp.max(jnp.sum((points - nbrs.reference_position) ** 2, -1)) > (0.5 * self.skin) ** 2
+        moved = jnp.max(jnp.sum(displacement(self.space, points, nbrs.reference_position) ** 2, -1)) > (0.5 * self.skin) ** 2
         cap, cell_cap, wall_shape = nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape
         return jax.lax.cond(moved, lambda p: self._build(p, cap, cell_cap, wall_shape), lambda p: nbrs, points)
 
@@ -189,20 +204,32 @@ def sort_by_cell(lin, n_cells: int):
 
 
 def make_neighbor_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3,
-                         n_rows: int | None = None, reach: int | None = None) -> NeighborSearch:
+                         n_rows: int | None = None, reach: int | None = None, space=None) -> NeighborSearch:
     """Neighbour search for points mostly inside the box [lo, hi] (metres) with interaction radius
     ``cutoff``; rows for the first ``n_rows`` points (None: all).
 
     ``skin``: extra radius kept in the list; the list is rebuilt once a point has moved skin/2.
+    ``space``: a periodic ``jisph.space.Space``: along its periodic axes the grid is its box, cut into
+    whole cells no smaller than (cutoff + skin) / reach, and the cells wrap (the points must lie in
+    the box: ``Space.wrap``).
     """
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
     if reach is None:
         reach = 2 if len(lo) == 3 else 1
-    cell = float(cutoff + skin) / reach
+    cell0 = float(cutoff + skin) / reach
     margin = float(cutoff + skin)
-    shape = tuple(int(v) for v in np.ceil((hi - lo + 2 * margin) / cell).astype(int) + 1)
-    return NeighborSearch(tuple(float(v) for v in lo - margin), cell, shape, reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier))
+    shape = np.ceil((hi - lo + 2 * margin) / cell0).astype(int) + 1
+    origin, cell = lo - margin, np.full(len(lo), cell0)
+    if space is not None:
+        for a in np.nonzero(space.periodic)[0]:
+            n = int(np.floor(space.side[a] / cell0 * (1 + 1e-9)))
+            if n < 2 * reach + 1:
+                raise ValueError(f"a periodic box's side along axis {a} ({space.side[a]} m) must be at least "
+                                 f"{2 * reach + 1} neighbour cells of {cell0:.6g} m (cutoff + skin = {margin:.6g} m)")
+            origin[a], cell[a], shape[a] = space.lo[a], space.side[a] / n, n
+    return NeighborSearch(tuple(float(v) for v in origin), tuple(float(v) for v in cell), tuple(int(v) for v in shape),
+                          reach, float(cutoff), float(skin), n_rows, float(capacity_multiplier), space)
 
 
 def select_kept(keep, capacity: int):
@@ -279,8 +306,12 @@ def _build(search: NeighborSearch, points, capacity, cell_capacity, wall_shape):
     return search._build(points, capacity, cell_capacity, wall_shape)
 
 
-def brute_force_neighbors(points: np.ndarray, cutoff: float) -> list[set[int]]:
-    """Reference neighbour sets (numpy, O(N^2)); for tests."""
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+def brute_force_neighbors(points: np.ndarray, cutoff: float, space=None) -> list[set[int]]:
+    """Reference neighbour sets (numpy, O(N^2); minimum image in a periodic ``space``); for tests."""
+    d = points[:, None, :] - points[None, :, :]
+    if space is not None:
+        side = np.where(space.periodic, space.side, 1.0)
+        d = np.where(space.periodic, d - side * np.round(d / side), d)
+    d = np.linalg.norm(d, axis=-1)
     n = len(points)
     return [set(np.nonzero((d[i] < cutoff) & (np.arange(n) != i))[0].tolist()) for i in range(n)]

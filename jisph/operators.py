@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .kernels import Kernel
+from .space import displacement
 
 
 class Pairs(NamedTuple):
@@ -36,14 +37,15 @@ def gather(values, idx):
     return jnp.concatenate([values, pad], axis=0)[idx]
 
 
-def pairs(xi, points, idx, kernel: Kernel, h, valid=None):
+def pairs(xi, points, idx, kernel: Kernel, h, valid=None, space=None):
     """Pair geometry between row points ``xi`` (n, dim) and their neighbours ``points[idx]``.
 
     ``idx`` (n, K) indexes ``points``; entries >= len(points) are padding. ``valid`` (n, K) optionally
-    restricts which neighbours count (e.g. fluid only).
+    restricts which neighbours count (e.g. fluid only). ``space``: a periodic ``jisph.space.Space``
+    (pair vectors by the minimum image), or None (free space).
     """
     xj = gather(points, idx)
-    xij = xi[:, None, :] - xj
+    xij = displacement(space, xi[:, None, :], xj)
     real = idx < points.shape[0]
     valid = real if valid is None else (real & valid)
     r2 = jnp.sum(xij**2, axis=-1)

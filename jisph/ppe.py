@@ -131,14 +131,19 @@ def preconditioner(options: PressureOptions, grids, x, idx_fluid, system: System
     return Preconditioner(apply, grid_ops, due, kept)
 
 
-def solver(options: PressureOptions, system: System, idx_fluid, precond: Preconditioner):
-    """solve(rhs, p0) -> (p, SolveInfo): CG on the interior rows, the Dirichlet rows set."""
+def solver(options: PressureOptions, system: System, idx_fluid, precond: Preconditioner, closed=False):
+    """solve(rhs, p0) -> (p, SolveInfo): CG on the interior rows, the Dirichlet rows set. ``closed``
+    (no free surface: the matrix is singular but for its 1e-6 shift, its null space the constants):
+    the right-hand side's mean is removed, so that the pressure's level stays that of the warm start
+    instead of mean(rhs) / (1e-6 diag)."""
 
     def matvec(pv):
         return system.matvec(idx_fluid, pv)
 
     def solve(rhs, p0):
         b = jnp.where(system.interior, rhs, system.diag * system.p_surface)
+        if closed:
+            b = b - jnp.mean(b)
         return pressure.SOLVERS[options.solver](matvec, b, p0, system.diag, tol=options.tol, maxiter=options.maxiter,
                               precond=precond.apply)
 

@@ -22,10 +22,10 @@ class FluidPairs(NamedTuple):
     v_all: jnp.ndarray  # (n, K) fluid and wall neighbours' volumes
 
 
-def fluid_pairs(x, points, idx, n_fluid, n_wall, kernel, h, volume, wall_volume, dtype) -> FluidPairs:
+def fluid_pairs(x, points, idx, n_fluid, n_wall, kernel, h, volume, wall_volume, dtype, space=None) -> FluidPairs:
     is_fluid_j = idx < n_fluid
     is_wall_j = (idx >= n_fluid) & (idx < n_fluid + n_wall)
-    pf = ops.pairs(x, points, idx, kernel, h, valid=is_fluid_j | is_wall_j)
+    pf = ops.pairs(x, points, idx, kernel, h, valid=is_fluid_j | is_wall_j, space=space)
     idx_fluid_only = jnp.where(is_fluid_j, idx, n_fluid)
     idx_wall_local = jnp.where(is_wall_j, idx - n_fluid, n_wall)
     # volumes: dx^dim for fluid, the solid volume each wall particle stands for (see geometry)
@@ -58,14 +58,15 @@ def predictor(effects, ctx, prm_effects, u, dt):
     return u + dt * acc
 
 
-def corrector(fp: FluidPairs, table, coef: Coefficients, u_star, p, p_wall_pair, rho0, dt):
+def corrector(fp: FluidPairs, table, coef: Coefficients, u_star, p, p_wall_pair, rho0, dt, clamp=True):
     """u^{n+1} = u* - dt grad p / rho0 with the renormalised gradient over fluid and wall pairs.
 
     Fluid suction is clamped: the gradient takes max(p, 0) for the fluid values, and each wall value
     keeps its offset from its row's pressure (the hydrostatic and Neumann data). The PPE solution
     itself is kept, as the next warm start (suction in thin, fast sheets ejected spray and made the
-    5 mm dam break explode; docs/method.md step 5)."""
-    p_f = jnp.maximum(p, 0.0)
+    5 mm dam break explode; docs/method.md step 5). A closed domain (``clamp=False``: no free surface,
+    the pressure's level is arbitrary) keeps its suction."""
+    p_f = jnp.maximum(p, 0.0) if clamp else p
     p_wall_pair = p_wall_pair + table.at_rows(p_f - p)[:, None]
     # the sum over fluid pairs (all K slots) plus the wall pairs' (on the wall table), then L
     grad_sum = (ops.gradient(fp.pairs, fp.v_fluid, p_f, ops.gather(p_f, fp.idx_fluid_only))
@@ -75,7 +76,8 @@ def corrector(fp: FluidPairs, table, coef: Coefficients, u_star, p, p_wall_pair,
 
 
 def advance(effects, ctx, prm_effects, x, u, u_new, dt):
-    """x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2, then the effects' position corrections in scene order."""
+    """x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2, then the effects' position corrections in scene order
+    (the step wraps periodic positions after the wall guard)."""
     x_new = x + 0.5 * dt * (u + u_new)
     for e in effects:
         with jax.named_scope(e.name):

@@ -54,6 +54,12 @@ class Scene:
     sensors: tuple = ()
     grid_origin: tuple | None = None  # the regular grid of the wall particles (None: 0)
     info: dict = field(default_factory=dict)  # scene parameters, references (e.g. water depth)
+    # per axis: the domain is periodic along it (jisph.space; () or all False: free space). A periodic
+    # axis's extent is a whole number of spacings, so that the lattice (fluid and walls) repeats
+    periodic: tuple = ()
+    # False: the fluid fills a closed domain (a periodic box, a cavity): no free-surface rows, the
+    # pressure's level is arbitrary (the PPE's constant mode is removed) and suction is kept
+    free_surface: bool = True
 
     def __post_init__(self):
         # every builder's scene passes here, a user's own included: a wrong field is refused naming it,
@@ -100,6 +106,20 @@ class Scene:
             k = int(np.argmax(out))
             raise ValueError(f"{who}: {int(out.sum())} fluid particles lie far outside Scene.domain {lo.tolist()} .. "
                              f"{hi.tolist()}, the first at {np.round(self.fluid_x[k], 6).tolist()}")
+        if self.periodic:
+            per = tuple(self.periodic)
+            if len(per) != dim or not all(isinstance(v, (bool, np.bool_)) for v in per):
+                raise ValueError(f"{who}: Scene.periodic must be () or {dim} booleans (one per axis), got {self.periodic!r}")
+            for a in np.nonzero(per)[0]:
+                cells = (hi[a] - lo[a]) / self.dx
+                if abs(cells - round(cells)) > 1e-6 * max(1.0, cells):
+                    raise ValueError(f"{who}: the periodic axis {a}'s extent {hi[a] - lo[a]} m is not a whole number of "
+                                     f"spacings dx = {self.dx} ({cells:.6g})")
+            object.__setattr__(self, "periodic", tuple(bool(v) for v in per))
+            m = np.asarray(per)  # the fluid wrapped into the box along them
+            object.__setattr__(self, "fluid_x", np.where(m, lo + np.mod(self.fluid_x - lo, hi - lo), self.fluid_x))
+        if not isinstance(self.free_surface, (bool, np.bool_)):
+            raise ValueError(f"{who}: Scene.free_surface must be true or false, got {self.free_surface!r}")
         if self.grid_origin is not None and not (len(self.grid_origin) == dim and np.all(np.isfinite(self.grid_origin))):
             raise ValueError(f"{who}: Scene.grid_origin must be None or {dim} finite numbers, got {self.grid_origin!r}")
         for b in self.bodies:

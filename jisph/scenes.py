@@ -438,5 +438,37 @@ def bunny_drop(
     )
 
 
+def taylor_green(dim: int = 2, n: int = 50, reynolds: float = 100.0, length: float = 1.0, speed: float = 1.0,
+                 rho0: float = 1000.0, shifting: float = 0.5) -> Scene:
+    """The Taylor-Green vortex in the periodic box [0, L)^dim, ``n`` particles per side (dx = L / n):
+    u = U sin(k x) cos(k y), v = -U cos(k x) sin(k y) (and w = 0 in 3-D, the field independent of z),
+    k = 2 pi / L, p = (rho0 U^2 / 4) (cos 2 k x + cos 2 k y). In 2-D it is an exact solution of the
+    Navier-Stokes equations: the velocity decays as exp(-2 nu k^2 t) = exp(-8 pi^2 nu t / L^2), with
+    nu = U L / Re (``jisph.exact.taylor_green``); in 3-D the same field is the 2-D one repeated
+    along z. No gravity; viscosity, particle shifting and particle collision as the water scenes."""
+    check("n", n, Range(4, 100000), who="taylor_green")
+    for k, v in (("reynolds", reynolds), ("length", length), ("speed", speed), ("rho0", rho0)):
+        check(k, v, Range(0.0, math.inf, lo_open=True, hi_open=True), who="taylor_green")
+    if dim not in (2, 3):
+        raise ValueError(f"taylor_green: dim must be 2 or 3, got {dim!r}")
+    dx = length / n
+    g = (np.arange(n) + 0.5) * dx
+    x = np.stack([m.ravel() for m in np.meshgrid(*([g] * dim), indexing="ij")], -1)
+    k = 2 * math.pi / length
+    u = np.zeros_like(x)
+    u[:, 0] = speed * np.sin(k * x[:, 0]) * np.cos(k * x[:, 1])
+    u[:, 1] = -speed * np.cos(k * x[:, 0]) * np.sin(k * x[:, 1])
+    p = 0.25 * rho0 * speed**2 * (np.cos(2 * k * x[:, 0]) + np.cos(2 * k * x[:, 1]))
+    nu = speed * length / reynolds
+    effs = [fx.laminar_viscosity(nu)]
+    if shifting > 0:
+        effs.append(fx.particle_shifting(shifting))
+    effs.append(fx.particle_collision(0.5))
+    return Scene(name=f"taylor_green_{dim}d", dim=dim, dx=dx, rho0=rho0, fluid_x=x, fluid_u=u, fluid_p=p, bodies=(),
+                 effects=tuple(effs), domain=(np.zeros(dim), np.full(dim, length)), velocity_scale=speed,
+                 periodic=(True,) * dim, free_surface=False,
+                 info={"reynolds": reynolds, "length": length, "speed": speed, "nu": nu, "n": n})
+
+
 SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break, "obstacle": obstacle_dam_break,
-          "bunny": bunny_drop}
+          "bunny": bunny_drop, "taylor_green": taylor_green}

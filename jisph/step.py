@@ -39,6 +39,7 @@ from .kernels import get_kernel
 from .neighbors import make_neighbor_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
+from .space import make_space
 from .state import Diagnostics, Params, State
 from .validate import JisphWarning, check, check_memory
 from .wall_guard import Guard, guard_reach
@@ -135,6 +136,8 @@ class Setup(NamedTuple):
     sensors: tuple  # (sample points, owner, count)
     accelerate: tuple  # the effects with an acceleration, in scene order
     shift: tuple  # the effects with a position correction, in scene order
+    space: object  # jisph.space.Space of a periodic scene (None: free space)
+    closed: bool  # no free surface (Scene.free_surface False)
 
     def points(self, x, t, prm):
         xw, uw, aw = self.geom.state(t)
@@ -166,8 +169,16 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     h0 = float(params.h_over_dx) * dx
 
     layers = config.wall_layers()
+    space = make_space(scene.domain, scene.periodic)
     dlo = np.asarray(scene.domain[0], float) - (layers + 1) * dx
     dhi = np.asarray(scene.domain[1], float) + (layers + 1) * dx
+    if space is not None:  # along a periodic axis the walls fill the box once: [lo, lo + side)
+        if config.ppe.preconditioner == "multigrid":
+            raise ValueError(f"scene {scene.name!r} is periodic: config.ppe.preconditioner must be \"jacobi\" (the "
+                             f"multigrid's grids do not wrap)")
+        per = np.asarray(space.periodic)
+        dlo = np.where(per, scene.domain[0], dlo)
+        dhi = np.where(per, np.asarray(scene.domain[1], float) - 1e-6 * dx, dhi)
     walls = wall_particles(scene.shapes, dx, layers, dlo, dhi, scene.grid_origin)
     g_mag = float(np.linalg.norm(scene.gravity))
     visc = scene.effect("laminar_viscosity")
@@ -176,7 +187,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
 
     cutoff = kernel.support * config.h_over_dx_max * dx
     search = make_neighbor_search(dlo, dhi, cutoff, config.skin * dx, capacity_multiplier=config.neighbor_capacity,
-                                  n_rows=scene.n_fluid)  # rows for the fluid only
+                                  n_rows=scene.n_fluid, space=space)  # rows for the fluid only
     # background cells of the multigrid preconditioner: a pair joins neighbouring cells only
     grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.ppe.preconditioner == "multigrid" else None
     offsets = jnp.asarray(fs.lattice_offsets(dim, fs.lattice_reach(kernel, config.h_over_dx_max)) * dx, dtype)
@@ -188,10 +199,10 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
     setup = Setup(config, dim, dx, rho0, dt, dtype, kernel, scene.n_fluid, len(walls.x), dx**dim,
                   jnp.asarray(scene.gravity, dtype), g_mag, geom, search, grids, offsets,
-                  Guard(config.guard, geom, guard_reach(scene, walls, dx), dx),
+                  Guard(config.guard, geom, guard_reach(scene, walls, dx), dx, space),
                   (jnp.asarray(sample_pts, dtype), sample_owner, n_sensors),
                   tuple(e for e in scene.effects if e.accelerate is not None),
-                  tuple(e for e in scene.effects if e.shift is not None))
+                  tuple(e for e in scene.effects if e.shift is not None), space, not scene.free_surface)
 
     def step(state: State, prm: Params):
         with Stages() as stage:  # names the stages in the compiled step (experiments/profile_step.py)
@@ -227,16 +238,16 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     pts, (xw, uw, aw, xm) = s.points(x, t, prm)
     nbrs = s.search.update(pts, state.nbrs)
     stage("pairs")
-    fp = projection.fluid_pairs(x, pts, nbrs.idx[:n_f], n_f, n_w, s.kernel, h, s.volume, s.geom.volume, s.dtype)
+    fp = projection.fluid_pairs(x, pts, nbrs.idx[:n_f], n_f, n_w, s.kernel, h, s.volume, s.geom.volume, s.dtype, s.space)
     stage("wall_table")
-    table = wl.wall_table(nbrs, x, pts, n_f, n_w, s.kernel, h, s.geom.volume)
+    table = wl.wall_table(nbrs, x, pts, n_f, n_w, s.kernel, h, s.geom.volume, s.space)
     stage("markers")
-    mk = wl.markers(table, xm, s.kernel, h, s.volume, s.dx, cfg.walls.dry_threshold)
+    mk = wl.markers(table, xm, s.kernel, h, s.volume, s.dx, cfg.walls.dry_threshold, s.space)
     stage("surface")  # 2. density and the free surface
     kin = wl.pair_kinematics(table, mk, u, uw, s.geom.normal, s.g_mag, s.dx)
-    images = wl.images(table, xw, s.geom, mk.dry, s.kernel, h)
+    images = wl.images(table, xw, s.geom, mk.dry, s.kernel, h, s.space)
     surf = fs.free_surface(fp, table, mk, kin, images, xw, s.geom.surface_offset, s.offsets, s.kernel, h, s.rho0 * s.volume,
-                           s.rho0, s.g_mag, s.dx, s.dim, cfg.surface)
+                           s.rho0, s.g_mag, s.dx, s.dim, cfg.surface, s.space, s.closed)
     stage("renormalisation")
     coef = projection.coefficients(fp, table, cfg.max_gradient_gain)
     stage("wall_pairs")  # the Neumann data of every wall pair
@@ -246,7 +257,7 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
                       v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal, wall_depth=s.geom.depth,
                       walls=cfg.walls, idx_fluid_only=fp.idx_fluid_only, idx_wall_local=fp.idx_wall_local,
                       is_wall_j=fp.is_wall_j, normal_fluid=surf.normal, near_surf=surf.near, grad_c=surf.grad_c,
-                      surface=surf.surface)
+                      surface=surf.surface, space=s.space)
     u_star = projection.predictor(s.accelerate, ctx, prm.effects, u, s.dt)
     stage("ppe")  # 4. the pressure Poisson equation
     src = ppe.source(fp, u_star, surf.ratio, s.rho0, s.dt, prm.relaxation_time)
@@ -257,17 +268,19 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     stage("solve")  # the wall treatment's solve
     plain_offset = s.rho0 * jnp.sum((s.g - aw) * (-(prm.marker_scale * s.geom.depth)[:, None] * s.geom.normal), -1)
     inputs = SolveInputs(system.rhs_fixed, system.diag_f, system.aw_sum, system.interior,
-                         ppe.solver(cfg.ppe, system, fp.idx_fluid_only, precond),
+                         ppe.solver(cfg.ppe, system, fp.idx_fluid_only, precond, s.closed),
                          jnp.where(system.interior, state.p, surf.p_surface), state.p, table, coef.a_w, nd, mk,
                          plain_offset, s.volume)
     sol = treatment.solve(inputs)
     stage("corrector")  # 5. corrector
-    u_new = projection.corrector(fp, table, coef, u_star, sol.p, sol.p_wall_pair, s.rho0, s.dt)
+    u_new = projection.corrector(fp, table, coef, u_star, sol.p, sol.p_wall_pair, s.rho0, s.dt, clamp=not s.closed)
     stage("positions")  # 6. positions and position corrections
     x_new = projection.advance(s.shift, ctx, prm.effects, x, u, u_new, s.dt)
     stage("wall_guard")  # 6b. the wall guard
     t_new = ((state.step + 1) * s.dt).astype(s.dtype)  # no float32 drift from summing dt
     x_new, u_new, inside, pen = s.guard(x_new, u_new, table, kin.normal, t_new)
+    if s.space is not None:
+        x_new = s.space.wrap(x_new)
     stage("diagnostics")
     p_wall = treatment.wall_pressure(inputs, sol.p)
     finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(sol.p))

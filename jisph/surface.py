@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import operators as ops
+from .space import displacement
 
 
 @dataclass(frozen=True)
@@ -63,10 +64,12 @@ class Surface(NamedTuple):
 
 
 def free_surface(fp, table, mk, kin, images, wall_x, surface_offset, offsets, kernel, h, mass, rho0, g_mag, dx, dim,
-                 options: SurfaceOptions) -> Surface:
+                 options: SurfaceOptions, space=None, closed=False) -> Surface:
     """``images`` (``walls.Images``): the wall pairs with the wall's solid on conforming layers, so that
     the density, div r and the concentration gradient see the wall's surface where it is, not the
-    wall grid's layers (off the grid those leave a gap of up to a spacing)."""
+    wall grid's layers (off the grid those leave a gap of up to a spacing). ``closed``: the scene has
+    no free surface (``Scene.free_surface`` False: a periodic box, a closed cavity): no row is a
+    surface row."""
     pf, dtype = fp.pairs, offsets.dtype
     w0 = kernel.w(jnp.zeros((), dtype), h)
     rho_lattice = mass * jnp.sum(kernel.w(jnp.sqrt(jnp.sum(offsets**2, -1)), h))
@@ -90,12 +93,14 @@ def free_surface(fp, table, mk, kin, images, wall_x, surface_offset, offsets, ke
     grad_c = (ops.concentration_gradient(pf, fp.v_fluid)
               + table.to_rows(ops.concentration_gradient(ip, v_img)))
     normal = -grad_c / jnp.sqrt(jnp.sum(grad_c**2, -1, keepdims=True) + (1e-6 / dx) ** 2)
-    gap = wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx)
+    gap = wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx, space)
     # the rule for spray clumps (div r < div_r_alone) is vetoed too unless the row reads compressed:
     # at dx = 20 mm a particle a spacing from a disc had rho/rho_lat 0.79 and div r 1.38 (clumps read
     # 1.0-1.24)
     clump = (div_r < div_r_alone) & ~(gap & (ratio_wet < 1.0))
     surface = (soft_surface & ~gap) | clump | (n_fluid_nb < 3)
+    if closed:
+        surface = jnp.zeros_like(surface)
     near = surface | ops.max_over_neighbors(pf, ops.gather(surface, fp.idx_fluid_only) & fp.is_fluid_j)
     # The Dirichlet value: the top particle centres lie dx/2 below the physical surface (with p = 0
     # there the still tank's floor reads -2.5 %); a uniform value shifts the pressure of each water
@@ -104,7 +109,7 @@ def free_surface(fp, table, mk, kin, images, wall_x, surface_offset, offsets, ke
     return Surface(ratio, ratio_wet, div_r, surface, normal, grad_c, near, p_surface)
 
 
-def wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx):
+def wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx, space=None):
     """Rows whose missing support is a gap to a wall they face, not a free surface.
 
     Lattice water beside a wall that does not conform to the grid leaves gaps of up to about a spacing
@@ -117,7 +122,7 @@ def wall_gap(table, kin, wall_x, surface_offset, normal, ratio_wet, dx):
     is vetoed. Only in slow, well-filled water, where the gap is the lattice's: a fast row (spray, a
     sheet running along a wall) or a sparse one (rho/rho_lat < 0.75: a sheet a particle or two thick)
     is a real free surface beside a wall."""
-    to_sp = table.at_walls(wall_x + surface_offset) - table.x_rows[:, None, :]
+    to_sp = displacement(space, table.at_walls(wall_x + surface_offset), table.x_rows[:, None, :])
     dist_sp = jnp.sqrt(jnp.sum(to_sp**2, -1) + (1e-6 * dx) ** 2)
     normal_r = table.at_rows(normal)
     ahead = jnp.sum(to_sp * normal_r[:, None, :], -1) > 0.7 * dist_sp

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import operators as ops
 from .geometry import sample_distance
+from .space import displacement
 
 
 @dataclass(frozen=True)
@@ -52,8 +53,8 @@ def guard_reach(scene, walls, dx, samples=11):
 class Guard:
     """The guard of one solver: the wall geometry and each wall particle's cell reach."""
 
-    def __init__(self, options: GuardOptions, geom, reach, dx):
-        self.options, self.geom, self.dx = options, geom, dx
+    def __init__(self, options: GuardOptions, geom, reach, dx, space=None):
+        self.options, self.geom, self.dx, self.space = options, geom, dx, space
         self.reach_lo, self.reach_hi = (jnp.asarray(r, geom.dtype) for r in reach)
 
     def __call__(self, x_new, u_new, table, n_pair, t_new):
@@ -76,9 +77,9 @@ class Guard:
             per axis, reaching out to the surface) keeps convex solid corners right, where the nearest
             wall particle's plane alone would also claim fluid beside the corner."""
             x_new, u_new = table.at_rows(x_all), table.at_rows(u_all)
-            off_new = x_new[:, None, :] - xw_pair
+            off_new = displacement(self.space, x_new[:, None, :], xw_pair)
             in_cell = walls_j & jnp.all((off_new <= tol + reach_hi_pair) & (-off_new <= tol + reach_lo_pair), axis=-1)
-            behind = -jnp.sum(n_pair * (x_new[:, None, :] - sp_pair), -1)  # > 0: behind the surface plane
+            behind = -jnp.sum(n_pair * displacement(self.space, x_new[:, None, :], sp_pair), -1)  # > 0: behind the surface plane
             behind_all = behind
             behind = jnp.where(in_cell, behind, -jnp.inf)
             k_in = jnp.argmax(behind, axis=1)

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import operators as ops
 from .geometry import Sphere, distance_grid, wall_images
+from .space import displacement
 
 WALL_VELOCITIES = ("slip", "no_slip")
 
@@ -134,12 +135,12 @@ class WallTable(NamedTuple):
         return jax.ops.segment_sum(flat, self.idx.reshape(-1), num_segments=self.n_wall + 1)[:self.n_wall]
 
 
-def wall_table(nbrs, x, points, n_fluid, n_wall, kernel, h, wall_volume) -> WallTable:
+def wall_table(nbrs, x, points, n_fluid, n_wall, kernel, h, wall_volume, space=None) -> WallTable:
     rows = nbrs.wall_rows
     real = nbrs.wall_idx < n_fluid + n_wall
     idx = jnp.where(real, nbrs.wall_idx - n_fluid, n_wall)
     x_rows = ops.gather(x, rows)
-    pairs = ops.pairs(x_rows, points, nbrs.wall_idx, kernel, h, valid=real)
+    pairs = ops.pairs(x_rows, points, nbrs.wall_idx, kernel, h, valid=real, space=space)
     volume = jnp.where(pairs.mask, ops.gather(wall_volume, idx), 0.0)
     return WallTable(rows, real, idx, x_rows, pairs, volume, n_fluid, n_wall)
 
@@ -153,13 +154,13 @@ class Images(NamedTuple):
     wet: jnp.ndarray  # (R, 3 Kw) the image's wall particle has a wet marker
 
 
-def images(table: WallTable, xw, geom: WallGeometry, dry, kernel, h) -> Images:
+def images(table: WallTable, xw, geom: WallGeometry, dry, kernel, h, space=None) -> Images:
     n_img = geom.image_offset.shape[1]
     pts = (xw[:, None, :] + geom.image_offset).reshape(-1, xw.shape[-1])
     real = jnp.repeat(table.real, n_img, axis=1)
     idx = jnp.where(real, (table.idx[:, :, None] * n_img + jnp.arange(n_img)).reshape(table.idx.shape[0], -1),
                     pts.shape[0])
-    pairs = ops.pairs(table.x_rows, pts, idx, kernel, h, valid=real)
+    pairs = ops.pairs(table.x_rows, pts, idx, kernel, h, valid=real, space=space)
     volume = jnp.where(pairs.mask, ops.gather(geom.image_volume.reshape(-1), idx), 0.0)
     wet = jnp.repeat(table.at_walls(~dry), n_img, axis=1)
     return Images(pairs, volume, wet)
@@ -174,11 +175,11 @@ class Markers(NamedTuple):
     completeness_safe: jnp.ndarray  # (n_wall,) completeness, 1 where dry (no 0/0 in the derivative)
 
 
-def markers(table: WallTable, x_markers, kernel, h, volume, dx, dry_threshold) -> Markers:
+def markers(table: WallTable, x_markers, kernel, h, volume, dx, dry_threshold, space=None) -> Markers:
     """The fluid seen by the marker of wall w are the fluid rows that list w as a neighbour (within
     cutoff + skin of X_w); their kernel weights at X'_w are scattered to w. This keeps markers out of
     the neighbour list (in 3-D corners many markers coincide)."""
-    d_m = ops.gather(x_markers, table.idx) - table.x_rows[:, None, :]
+    d_m = displacement(space, ops.gather(x_markers, table.idx), table.x_rows[:, None, :])
     r_m = jnp.sqrt(jnp.sum(d_m**2, -1) + (1e-6 * dx) ** 2)
     w_m = jnp.where(table.real, kernel.w(r_m, h), 0.0) * volume
     compl = table.to_walls(w_m)
