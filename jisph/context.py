@@ -45,8 +45,23 @@ class StepContext:
 
         return self._cached("u_j", f)
 
+    def laplacian_gain(self):
+        """1 / M, M = sum_j V F(r_j) x_j^2 over the unit lattice within the support (spacing dx): the
+        Morris Laplacian's second moment, exactly 1 in the continuum but 0.963 at h/dx 1.3 and 0.983
+        at 1.6 on the lattice (Wendland C2, 2-D), whatever dx. With it the Laplacian of a quadratic
+        field is exact on the lattice."""
+        def f():
+            r2 = jnp.sum(self.offsets**2, -1)
+            r = jnp.sqrt(jnp.maximum(r2, 1e-30))
+            inside = (r2 > 0) & (r < self.kernel.support * self.h)
+            dw = jnp.where(inside, self.kernel.dw(r, self.h), 0.0)
+            f_r = -dw * r / (r2 + (0.1 * self.h) ** 2)
+            return self.offsets.shape[-1] / jnp.sum(self.volume * f_r * r2)
+
+        return self._cached("laplacian_gain", f)
+
     def velocity_laplacian(self):
-        return self._cached("lap_u", lambda: ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
+        return self._cached("lap_u", lambda: self.laplacian_gain() * ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
 
     def velocity_gradient(self):
         return self._cached("grad_u", lambda: ops.vector_gradient(self.pf, self.v_all, self.u, self.neighbour_velocity(), self.L))
