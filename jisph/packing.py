@@ -384,6 +384,11 @@ def pack(scene, walls, kernel, h, options: PackingOptions, images=None):
     (None when packing does not apply: mode "off", or "auto" with every wall on the grid)."""
     if options.mode == "off" or scene.n_fluid == 0:
         return scene, None
+    if any(scene.periodic):  # the relaxation's search and pairs are not periodic
+        if options.mode == "on":
+            raise ValueError(f"scene {scene.name!r} is periodic: config.packing.mode must be \"auto\" or \"off\" (the "
+                             f"packing does not wrap across periodic faces)")
+        return scene, None
     if options.mode == "auto" and not needs_packing(scene, walls):
         return scene, None
     fixed, fixed_volume, n_air, gap = fixed_points(scene, walls, kernel, h, images)

@@ -470,5 +470,34 @@ def taylor_green(dim: int = 2, n: int = 50, reynolds: float = 100.0, length: flo
                  info={"reynolds": reynolds, "length": length, "speed": speed, "nu": nu, "n": n})
 
 
+def poiseuille(n: int = 40, length: int = 12, offset: float = 0.3, reynolds: float = 0.0125, width: float = 1e-3,
+               nu: float = 1e-6, rho0: float = 1000.0) -> Scene:
+    """Plane Poiseuille flow between no-slip walls at y = 0 and y = H (``width``), ``n`` particles
+    across, periodic along x over ``length`` spacings, driven from rest by the body force F along x
+    for which the steady centreline speed is U = F H^2 / (8 nu) with Re = U H / nu = ``reynolds``
+    (Morris et al. 1997's case at the default). The channel is off the wall particles' grid by
+    ``offset`` dx as ``hydrostatic_tank``'s tank (their first layer ``offset`` dx inside the bottom
+    wall, a whole dx at offset 0); the fluid starts on the lattice dx/2 from each wall. Exact profile
+    and start-up: ``jisph.exact.poiseuille``."""
+    check("n", n, Range(4, 100000), who="poiseuille")
+    check("length", length, Range(3, 100000), who="poiseuille")
+    check("offset", offset, Range(0.0, 1.0, hi_open=True), who="poiseuille")
+    for k, v in (("reynolds", reynolds), ("width", width), ("nu", nu), ("rho0", rho0)):
+        check(k, v, Range(0.0, math.inf, lo_open=True, hi_open=True), who="poiseuille")
+    dx = width / n
+    speed = reynolds * nu / width
+    force = 8 * nu * speed / width**2
+    lx = length * dx
+    gx, gy = (np.arange(length) + 0.5) * dx, (np.arange(n) + 0.5) * dx
+    x = np.stack([m.ravel() for m in np.meshgrid(gx, gy, indexing="ij")], -1)
+    big = 10 * width
+    bodies = (Body(Box((-big, -big), (big, 0.0)), "bottom"), Body(Box((-big, width), (big, width + big)), "top"))
+    effs = (fx.laminar_viscosity(nu), fx.gravity((force, 0.0)))
+    return Scene(name="poiseuille_2d", dim=2, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x),
+                 fluid_p=np.zeros(len(x)), bodies=bodies, effects=effs, domain=(np.zeros(2), np.array([lx, width])),
+                 velocity_scale=speed, grid_origin=(0.0, -offset * dx), periodic=(True, False), free_surface=False,
+                 info={"width": width, "nu": nu, "force": force, "speed": speed, "reynolds": reynolds, "offset": offset})
+
+
 SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break, "obstacle": obstacle_dam_break,
-          "bunny": bunny_drop, "taylor_green": taylor_green}
+          "bunny": bunny_drop, "taylor_green": taylor_green, "poiseuille": poiseuille}
