@@ -3,6 +3,7 @@
     python experiments/benchmark.py            # quick: 2-D dam break 3k-18k particles, 3-D tank 2 sizes
     python experiments/benchmark.py --full     # 2-D up to 192k particles, 3-D up to 57k (about 22 min on 2 cores)
     python experiments/benchmark.py --dx2 0.0035 --dx3 --jacobi   # one size, with the Jacobi solve beside it
+    python experiments/benchmark.py --neighbours   # the own neighbour search against jax-md's, rebuild times
 
 For each case (the 2-D Lobovsky H = 300 mm dam break with its gate, and the 3-D still tank) and each
 dx it builds the solver, runs a warm-up chunk (compilation plus ``--warm`` steps), then times one
@@ -24,6 +25,11 @@ wall second and the projected wall time to t* = 7 follow from the time per step.
 
 Writes results/benchmark/{benchmark.csv, benchmark.md, benchmark.png}. Timings depend on the
 machine and on what else runs; the ratios in one run are the comparable numbers.
+
+``--neighbours``: a forced rebuild of the neighbour list by each backend (``Config.neighbors``: the own
+search, ``jisph.neighbors``, and jax-md's, ``jisph.neighbors_jax_md``) on the same state, best of 5:
+the 2-D dam break and the 3-D tank at the sizes given (after the warm-up steps) and the periodic
+Taylor-Green box (n = 100, 3-D n = 24). Writes results/benchmark/neighbours.md.
 """
 from __future__ import annotations
 
@@ -147,6 +153,28 @@ def bench(scene, config, n_warm, n_steps, breakdown=True, jacobi=False):
     return row
 
 
+def neighbour_backends(cases, n_warm, out):
+    """Forced rebuild times of both backends on the same states; one line per state."""
+    lines = ["| case | N points | own ms | jax-md ms | jax-md / own |", "|---|---|---|---|---|"]
+    for name, scene, extra in cases:
+        times = []
+        for nb in ("own", "jax_md"):
+            config = jisph.Config(h_over_dx_max=1.4, neighbors=nb, **extra)
+            params = jisph.default_params(scene)
+            solver = jisph.make_solver(scene, config, params)
+            state = _warm_state(solver, params, n_warm)
+            x_w, _, _ = solver.wall_state(state.t)
+            pts = jnp.concatenate([state.x, x_w.astype(state.x.dtype)])
+            rebuild = jax.jit(lambda p, nb, s=solver.neighbor_search: s.rebuild(p, nb).idx)
+            times.append(_timed(rebuild, pts, state.nbrs, repeat=5))
+        line = (f"| {name} | {len(pts)} | {1e3 * times[0]:.2f} | {1e3 * times[1]:.2f} | {times[1] / times[0]:.1f} |")
+        lines.append(line)
+        print(line, flush=True)
+    with open(os.path.join(out, "neighbours.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {out}/neighbours.md")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--full", action="store_true", help="2-D up to 192k particles, 3-D up to 57k")
@@ -159,9 +187,20 @@ def main(argv=None):
     ap.add_argument("--jacobi", action="store_true", help="also time the Jacobi preconditioner (slow at large N)")
     ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
                     help="jisph.Config fields and dotted options, e.g. neighbor_capacity=1.3 ppe.tol=1e-4 (values read as TOML)")
+    ap.add_argument("--neighbours", action="store_true", help="time the own and jax-md's neighbour rebuilds")
     ap.add_argument("--out", default="results/benchmark")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
+    if a.neighbours:
+        jacobi = {"ppe": {"preconditioner": "jacobi"}}
+        cases = [(f"dam break 2-D dx {dx * 1e3:g} mm", jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), {})
+                 for dx in (a.dx2 if a.dx2 is not None else [0.01, 0.005])]
+        cases += [(f"tank 3-D dx {dx * 1e3:g} mm", jisph.scenes.hydrostatic_tank(dim=3, dx=dx, depth=0.2, width=0.4,
+                                                                                    breadth=0.2), {})
+                  for dx in (a.dx3 if a.dx3 is not None else [0.02])]
+        cases += [("Taylor-Green 2-D n 100 (periodic)", jisph.scenes.taylor_green(n=100), jacobi),
+                  ("Taylor-Green 3-D n 24 (periodic)", jisph.scenes.taylor_green(dim=3, n=24), jacobi)]
+        return neighbour_backends(cases, a.warm, a.out)
     # the dam break as experiments/lobovsky.py runs it (neighbour cutoff for h/dx <= 1.4)
     import tomllib
 

@@ -33,6 +33,7 @@ from .wall_guard import GuardOptions
 from .walls import WallOptions
 
 H_OVER_DX_RANGE = (1.0, 1.6)  # the h/dx that keep the 2-D still tank still for 10 s (experiments/stability.py; 2.0 drifts)
+NEIGHBOR_BACKENDS = ("own", "jax_md")
 CFL_LIMIT = 0.5  # the largest Courant number a given Config.dt may imply (Config.cfl is at most this too)
 OPTIONS = {"walls": WallOptions, "surface": SurfaceOptions, "ppe": PressureOptions, "guard": GuardOptions,
            "packing": PackingOptions}
@@ -87,6 +88,9 @@ class Config:
         any row has when the list is allocated (a cell of its grid likewise); on overflow the run
         loop re-allocates and redoes the chunk. Every pair pass of the step runs over the row width,
         so room costs time: the 5 mm dam break's step took 96 ms with 1.3 against 71 ms with 1.1.
+    neighbors: the neighbour list: ``"own"`` (``jisph.neighbors``) or ``"jax_md"``
+        (``jax_md.partition.neighbor_list`` on ``jax_md.space.periodic``, ``jisph.neighbors_jax_md``:
+        the same pairs, rebuilt more slowly; experiments/benchmark.py --neighbours).
     dtype: "float32" (default, fast) or "float64" (gradient checks; needs jax x64 enabled).
     max_gradient_gain: the renormalisation matrix of the gradient amplifies no direction more than this
         (singular values of the moment matrix floored at its inverse; None: no bound). A full support
@@ -102,6 +106,7 @@ class Config:
     dt: float | None = None
     skin: float = 0.5
     neighbor_capacity: float = 1.1
+    neighbors: str = "own"
     dtype: str = "float32"
     max_gradient_gain: float | None = 3.0
     boundary: Any = field(default_factory=MVMRG)
@@ -136,6 +141,8 @@ class Config:
             raise ValueError(f"Config.cfl must be in (0, {CFL_LIMIT}] (the stability limit of the time step), got {self.cfl}")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"Config.dt must be positive, got {self.dt}")
+        if self.neighbors not in NEIGHBOR_BACKENDS:
+            raise ValueError(f"Config.neighbors = {self.neighbors!r} is not one of {list(NEIGHBOR_BACKENDS)}")
         if not self.neighbor_capacity >= 1.0:
             raise ValueError(f"Config.neighbor_capacity must be >= 1, got {self.neighbor_capacity}")
         if not self.skin > 0:

@@ -48,6 +48,7 @@ class NeighborList:
     cell_capacity: int
     wall_rows: jnp.ndarray = None
     wall_idx: jnp.ndarray = None
+    backend: object = None  # the jax-md backend's own list (jisph.neighbors_jax_md); None here
 
     @property
     def did_buffer_overflow(self):
@@ -61,7 +62,8 @@ class NeighborList:
         return dataclasses.replace(self, **kw)
 
 
-jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow", "wall_rows", "wall_idx"],
+jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow", "wall_rows", "wall_idx",
+                                                                "backend"],
                                  meta_fields=["cell_capacity"])
 
 

@@ -37,6 +37,7 @@ from .context import StepContext
 from .geometry import INSIDE_TOLERANCE, WallParticles, fluid_clearance, wall_particles
 from .kernels import get_kernel
 from .neighbors import make_neighbor_search
+from .neighbors_jax_md import make_jax_md_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .space import make_space
@@ -186,8 +187,9 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
     check_thin_solids(scene, walls, dx, kernel.support, config.h_over_dx_max)
 
     cutoff = kernel.support * config.h_over_dx_max * dx
-    search = make_neighbor_search(dlo, dhi, cutoff, config.skin * dx, capacity_multiplier=config.neighbor_capacity,
-                                  n_rows=scene.n_fluid, space=space)  # rows for the fluid only
+    search = (make_neighbor_search if config.neighbors == "own" else make_jax_md_search)(
+        dlo, dhi, cutoff, config.skin * dx, capacity_multiplier=config.neighbor_capacity, n_rows=scene.n_fluid,
+        space=space)  # rows for the fluid only
     # background cells of the multigrid preconditioner: a pair joins neighbouring cells only
     grids = multigrid.make_grid_hierarchy(dlo, dhi, cutoff, dim) if config.ppe.preconditioner == "multigrid" else None
     offsets = jnp.asarray(fs.lattice_offsets(dim, fs.lattice_reach(kernel, config.h_over_dx_max)) * dx, dtype)

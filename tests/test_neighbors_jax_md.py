@@ -1,0 +1,64 @@
+"""The jax-md neighbour backend (Config(neighbors="jax_md"), jisph.neighbors_jax_md) against the own
+search: the same pair sets per row and the same wall table on a dam-break state and on periodic
+states, and the same 40-step dam break to round-off."""
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jisph
+
+
+def _rows(idx, n_points):
+    return [set(int(j) for j in row if j < n_points) for row in np.asarray(idx)]
+
+
+def _wall_table(nbrs, n_rows, n_points):
+    return {int(r): set(int(j) for j in row if j < n_points)
+            for r, row in zip(np.asarray(nbrs.wall_rows), np.asarray(nbrs.wall_idx)) if r < n_rows}
+
+
+def _solvers(scene, **cfg):
+    p0 = jisph.default_params(scene)
+    return p0, [jisph.make_solver(scene, jisph.Config(neighbors=nb, **cfg), p0) for nb in ("own", "jax_md")]
+
+
+def test_the_same_pairs_and_the_same_dam_break():
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.02, water_height=0.3)
+    p0, solvers = _solvers(scene)
+    runs = []
+    for solver in solvers:
+        st = solver.init(p0)
+        s, hist = jisph.simulate(solver, st, p0, 40, chunk=40)
+        runs.append((st, s, solver))
+    n_pts = scene.n_fluid + len(solvers[0].walls.x)
+    for k in (0, 1):  # the initial and the final (moved, rebuilt) lists
+        a, b = (r[k].nbrs for r in runs)
+        assert _rows(a.idx, n_pts) == _rows(b.idx, n_pts)
+        assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
+    (_, sa, _), (_, sb, _) = runs
+    assert float(jnp.max(jnp.abs(sa.x - sb.x))) < 1e-6  # m (measured 6e-8: sums in another order)
+    assert float(jnp.max(jnp.abs(sa.p - sb.p))) < 1e-4 * float(jnp.max(jnp.abs(sa.p)))
+
+
+@pytest.mark.parametrize("case", ["taylor_green", "poiseuille"])
+def test_the_same_pairs_in_periodic_boxes(case):
+    if case == "taylor_green":
+        scene = jisph.scenes.taylor_green(n=20)
+    else:
+        scene = jisph.scenes.poiseuille(n=16, length=12)
+    rng = np.random.default_rng(0)
+    x = scene.fluid_x + 0.3 * scene.dx * rng.normal(size=scene.fluid_x.shape)  # not a lattice
+    if case == "poiseuille":
+        x[:, 1] = np.clip(x[:, 1], 0.3 * scene.dx, scene.info["width"] - 0.3 * scene.dx)
+    scene = dataclasses.replace(scene, fluid_x=x)
+    p0, solvers = _solvers(scene, ppe={"preconditioner": "jacobi"})
+    n_pts = scene.n_fluid + len(solvers[0].walls.x)
+    a, b = (s.init(p0).nbrs for s in solvers)
+    ra, rb = _rows(a.idx, n_pts), _rows(b.idx, n_pts)
+    assert ra == rb
+    pts = np.vstack([scene.fluid_x, solvers[0].walls.x])
+    side = scene.domain[1][0] - scene.domain[0][0]
+    assert any(abs(pts[i, 0] - pts[j, 0]) > 0.5 * side for i, r in enumerate(ra) for j in r)  # across the x faces
+    assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
