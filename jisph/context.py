@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from . import operators as ops
-from .walls import wall_velocity
+from .walls import markers, wall_velocity
 
 
 class StepContext:
@@ -28,11 +28,15 @@ class StepContext:
         return self._cache[key]
 
     def wall_velocity(self):
-        """u_w from the markers (``jisph.walls.wall_velocity``: no-slip or slip, per WallOptions)."""
+        """u_w from mirror markers X_w + 2 d n (``jisph.walls.wall_velocity``: no-slip or slip, per
+        WallOptions), whatever the pressure's marker."""
 
         def f():
             with jax.named_scope("wall_velocity"):
-                return wall_velocity(self.markers, self.table, self.u, self.wall_u, self.wall_n, self.walls)
+                mirror = self.wall_x + 2.0 * self.wall_depth[:, None] * self.wall_n
+                mk = markers(self.table, mirror, self.kernel, self.h, self.volume, self.dx, self.walls.dry_threshold,
+                             self.space)
+                return wall_velocity(mk, self.table, self.u, self.wall_u, self.wall_n, self.walls, self.dx)
 
         return self._cached("wall_velocity", f)
 
@@ -60,8 +64,42 @@ class StepContext:
 
         return self._cached("laplacian_gain", f)
 
+    def image_velocity(self):
+        """u at each wall image (``walls.Images``: the wall's solid on the layers a grid-conforming
+        wall would have), mirrored through the surface: 2U - u' with u' the linear MLS fluid velocity
+        at the image's mirror point (slip: the normal part mirrored only); a dry one takes U."""
+
+        def f():
+            geom, n_img = self.geom, self.geom.image_offset.shape[1]
+            x_img = (self.wall_x[:, None, :] + geom.image_offset).reshape(-1, self.wall_x.shape[-1])
+            d_img = (self.wall_depth[:, None] - jnp.sum(geom.image_offset * self.wall_n[:, None, :], -1)).reshape(-1)
+            n_rep = jnp.repeat(self.wall_n, n_img, axis=0)
+            t = self.table
+            real = jnp.repeat(t.real, n_img, axis=1)
+            idx = jnp.where(real, (t.idx[:, :, None] * n_img + jnp.arange(n_img)).reshape(t.idx.shape[0], -1),
+                            t.n_wall * n_img)
+            table = t._replace(real=real, idx=idx, pairs=self.images.pairs, volume=self.images.volume,
+                               n_wall=t.n_wall * n_img)
+            mk = markers(table, x_img + 2.0 * d_img[:, None] * n_rep, self.kernel, self.h, self.volume, self.dx,
+                         self.walls.dry_threshold, self.space)
+            return wall_velocity(mk, table, self.u, jnp.repeat(self.wall_u, n_img, axis=0), n_rep, self.walls, self.dx)
+
+        return self._cached("image_velocity", f)
+
     def velocity_laplacian(self):
-        return self._cached("lap_u", lambda: self.laplacian_gain() * ops.laplacian(self.a_all, self.u, self.neighbour_velocity()))
+        """nu's Laplacian of u: Morris's sum over the fluid neighbours, and over the walls' images
+        (not the wall particles: off the grid those sit up to a spacing from where a conforming
+        wall's layers would, and the wall was felt there), times ``laplacian_gain``."""
+
+        def f():
+            fluid = ops.laplacian(self.a_f, self.u, ops.gather(self.u, self.idx_fluid_only))
+            ip = self.images.pairs
+            a_img = 2.0 * self.images.volume * ip.f
+            u_img = ops.gather(self.image_velocity(), ip.idx)
+            walls = self.table.to_rows(ops.laplacian(a_img, self.table.at_rows(self.u), u_img))
+            return self.laplacian_gain() * (fluid + walls)
+
+        return self._cached("lap_u", f)
 
     def velocity_gradient(self):
         return self._cached("grad_u", lambda: ops.vector_gradient(self.pf, self.v_all, self.u, self.neighbour_velocity(), self.L))

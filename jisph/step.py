@@ -259,7 +259,8 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
                       v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal, wall_depth=s.geom.depth,
                       walls=cfg.walls, idx_fluid_only=fp.idx_fluid_only, idx_wall_local=fp.idx_wall_local,
                       is_wall_j=fp.is_wall_j, normal_fluid=surf.normal, near_surf=surf.near, grad_c=surf.grad_c,
-                      surface=surf.surface, space=s.space, kernel=s.kernel, offsets=s.offsets)
+                      surface=surf.surface, space=s.space, kernel=s.kernel, offsets=s.offsets, wall_x=xw,
+                      a_f=coef.a_f, images=images, geom=s.geom)
     u_star = projection.predictor(s.accelerate, ctx, prm.effects, u, s.dt)
     stage("ppe")  # 4. the pressure Poisson equation
     src = ppe.source(fp, u_star, surf.ratio, s.rho0, s.dt, prm.relaxation_time)

@@ -173,6 +173,7 @@ class Markers(NamedTuple):
     completeness: jnp.ndarray  # (n_wall,) sum of the weights
     dry: jnp.ndarray  # (n_wall,) completeness below WallOptions.dry_threshold
     completeness_safe: jnp.ndarray  # (n_wall,) completeness, 1 where dry (no 0/0 in the derivative)
+    offset: jnp.ndarray = None  # (R, Kw, dim) x_i - X'_w (for ``marker_linear``)
 
 
 def markers(table: WallTable, x_markers, kernel, h, volume, dx, dry_threshold, space=None) -> Markers:
@@ -186,7 +187,25 @@ def markers(table: WallTable, x_markers, kernel, h, volume, dx, dry_threshold, s
     dry = compl < dry_threshold
     # a dry marker's completeness may be 0: divide by 1 there (its value is replaced), so that no 0/0
     # enters the derivative (in float32 a floor of 1e-30 squares to 0)
-    return Markers(w_m, compl, dry, jnp.where(dry, 1.0, compl))
+    return Markers(w_m, compl, dry, jnp.where(dry, 1.0, compl), -d_m)
+
+
+def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2):
+    """The linear moving-least-squares value at each marker of fluid row values (n_fluid, dim): the
+    constant a of the weighted fit v_i ~ a + b . (x_i - X'), exact for linear fields where the
+    Shepard value is not (beside a wall the support is one-sided, and the Shepard value reads the
+    field of the fluid's centroid, up to a spacing away). ``ridge`` (times the weights' sum and dx^2)
+    pulls b towards 0 where the fluid around the marker is too thin to fix a slope, so the value
+    falls back towards the Shepard one there."""
+    d = mk.offset / dx  # (R, Kw, dim), in spacings
+    dim = d.shape[-1]
+    basis = jnp.concatenate([jnp.ones(d.shape[:-1] + (1,), d.dtype), d], -1)  # (R, Kw, 1 + dim)
+    m = table.to_walls(mk.weight[..., None, None] * basis[..., :, None] * basis[..., None, :])  # (n_wall, 1+dim, 1+dim)
+    reg = jnp.diag(jnp.concatenate([jnp.zeros((1,), d.dtype), jnp.ones((dim,), d.dtype)]))
+    m = m + ridge * mk.completeness_safe[:, None, None] * reg + jnp.where(mk.dry, 1.0, 0.0)[:, None, None] * jnp.eye(1 + dim)
+    v = table.at_rows(row_values)  # (R, dim)
+    rhs = table.to_walls(mk.weight[..., None, None] * basis[..., :, None] * v[:, None, None, :])  # (n_wall, 1+dim, dim)
+    return jnp.linalg.solve(m, rhs)[:, 0, :]
 
 
 def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):
@@ -199,10 +218,11 @@ def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):
     return table.to_walls(mk.weight[..., None] * v[:, None, :]) / mk.completeness_safe[:, None]
 
 
-def wall_velocity(mk: Markers, table: WallTable, u, wall_u, wall_n, options: WallOptions):
-    """u_w from the markers: Shepard fluid velocity u' at X'_w; no-slip 2U - u', slip mirrors the
-    normal part of u' - U only; a dry marker takes U."""
-    um = marker_shepard(mk, table, u)
+def wall_velocity(mk: Markers, table: WallTable, u, wall_u, wall_n, options: WallOptions, dx=None):
+    """u_w from the mirror markers ``mk`` (X_w + 2 d n, whatever the pressure's marker): the fluid
+    velocity u' there by linear MLS (``marker_linear``); no-slip 2U - u' (the linear extrapolation
+    through the surface), slip mirrors the normal part of u' - U only; a dry marker takes U."""
+    um = marker_linear(mk, table, u, dx)
     if options.velocity == "no_slip":
         uw = 2.0 * wall_u - um
     else:
