@@ -101,3 +101,18 @@ def test_scene_periodic_axes_are_checked_and_the_fluid_wrapped():
         jisph.Scene(fluid_x=sc.fluid_x, **{**kw, "periodic": (True,)})
     with pytest.raises(ValueError, match="jacobi"):
         jisph.make_solver(sc)  # the multigrid's grids do not wrap
+
+
+@pytest.mark.parametrize("name", ["taylor_green_2d.toml", "poiseuille_2d.toml"])
+def test_the_periodic_scene_files_build(name):
+    """The shipped periodic scene files load and build a solver (jisph run's path, without running)."""
+    import os
+
+    from jisph.driver import prepare
+    from jisph.scenefile import load_scene_file
+
+    path = os.path.join(os.path.dirname(__file__), "..", "scenes", name)
+    spec = load_scene_file(path)
+    assert any(spec.scene.periodic) and not spec.scene.free_surface
+    solver, params, _, _ = prepare(spec)
+    assert solver.neighbor_search.space is not None
