@@ -476,9 +476,10 @@ def poiseuille(n: int = 40, length: int = 12, offset: float = 0.3, reynolds: flo
     across, periodic along x over ``length`` spacings, driven from rest by the body force F along x
     for which the steady centreline speed is U = F H^2 / (8 nu) with Re = U H / nu = ``reynolds``
     (Morris et al. 1997's case at the default). The channel is off the wall particles' grid by
-    ``offset`` dx as ``hydrostatic_tank``'s tank (their first layer ``offset`` dx inside the bottom
-    wall, a whole dx at offset 0); the fluid starts on the lattice dx/2 from each wall. Exact profile
-    and start-up: ``jisph.exact.poiseuille``."""
+    ``offset`` dx as ``hydrostatic_tank``'s tank: for offset < 0.5 their first layer lies
+    (0.5 + offset) dx inside the bottom wall and (0.5 - offset) dx inside the top one (offset 0: dx/2
+    in both, on the grid); the fluid starts on the lattice dx/2 from each wall. Exact profile and
+    start-up: ``jisph.exact.poiseuille``."""
     check("n", n, Range(4, 100000), who="poiseuille")
     check("length", length, Range(3, 100000), who="poiseuille")
     check("offset", offset, Range(0.0, 1.0, hi_open=True), who="poiseuille")
@@ -499,5 +500,34 @@ def poiseuille(n: int = 40, length: int = 12, offset: float = 0.3, reynolds: flo
                  info={"width": width, "nu": nu, "force": force, "speed": speed, "reynolds": reynolds, "offset": offset})
 
 
+def lid_driven_cavity(n: int = 100, reynolds: float = 100.0, length: float = 1.0, speed: float = 1.0,
+                      rho0: float = 1000.0, shifting: float = 0.5) -> Scene:
+    """The lid-driven square cavity [0, L]^2, ``n`` x ``n`` particles: no-slip walls, the lid (y = L)
+    sliding along x at U, Re = U L / nu; no gravity, no free surface. The lid's wall particles stay in
+    place and carry the wall velocity U (a belt, not a moving block). Reference: Ghia, Ghia & Shin
+    (1982), ``jisph.exact.ghia_re100``. Viscosity, particle shifting and particle collision as
+    ``taylor_green``."""
+    check("n", n, Range(4, 100000), who="lid_driven_cavity")
+    for k, v in (("reynolds", reynolds), ("length", length), ("speed", speed), ("rho0", rho0)):
+        check(k, v, Range(0.0, math.inf, lo_open=True, hi_open=True), who="lid_driven_cavity")
+    dx = length / n
+    g = (np.arange(n) + 0.5) * dx
+    x = np.stack([m.ravel() for m in np.meshgrid(g, g, indexing="ij")], -1)
+    t = 4 * dx
+    belt = (lambda t_: (jnp.zeros(2), jnp.asarray([speed, 0.0]), jnp.zeros(2)))
+    bodies = (Body(Tank((0.0, 0.0), (length, length), t), "cavity"),
+              Body(Box((-t, length), (length + t, length + t)), "lid", motion=belt))
+    nu = speed * length / reynolds
+    effs = [fx.laminar_viscosity(nu)]
+    if shifting > 0:
+        effs.append(fx.particle_shifting(shifting))
+    effs.append(fx.particle_collision(0.5))
+    return Scene(name="lid_driven_cavity", dim=2, dx=dx, rho0=rho0, fluid_x=x, fluid_u=np.zeros_like(x),
+                 fluid_p=np.zeros(len(x)), bodies=bodies, effects=tuple(effs),
+                 domain=(np.zeros(2), np.full(2, length)), velocity_scale=speed, free_surface=False,
+                 info={"reynolds": reynolds, "length": length, "speed": speed, "nu": nu, "n": n})
+
+
 SCENES = {"hydrostatic": hydrostatic_tank, "lobovsky": lobovsky_dam_break, "obstacle": obstacle_dam_break,
-          "bunny": bunny_drop, "taylor_green": taylor_green, "poiseuille": poiseuille}
+          "bunny": bunny_drop, "taylor_green": taylor_green, "poiseuille": poiseuille,
+          "lid_driven_cavity": lid_driven_cavity}

@@ -103,9 +103,10 @@ def test_scene_periodic_axes_are_checked_and_the_fluid_wrapped():
         jisph.make_solver(sc)  # the multigrid's grids do not wrap
 
 
-@pytest.mark.parametrize("name", ["taylor_green_2d.toml", "poiseuille_2d.toml"])
-def test_the_periodic_scene_files_build(name):
-    """The shipped periodic scene files load and build a solver (jisph run's path, without running)."""
+@pytest.mark.parametrize("name", ["taylor_green_2d.toml", "poiseuille_2d.toml", "cavity_2d.toml"])
+def test_the_closed_domain_scene_files_build(name):
+    """The shipped scene files of the exact-solution cases load and build a solver (jisph run's path,
+    without running): closed domains, periodic but for the cavity."""
     import os
 
     from jisph.driver import prepare
@@ -113,6 +114,6 @@ def test_the_periodic_scene_files_build(name):
 
     path = os.path.join(os.path.dirname(__file__), "..", "scenes", name)
     spec = load_scene_file(path)
-    assert any(spec.scene.periodic) and not spec.scene.free_surface
+    assert not spec.scene.free_surface
     solver, params, _, _ = prepare(spec)
-    assert solver.neighbor_search.space is not None
+    assert (solver.neighbor_search.space is not None) == (name != "cavity_2d.toml")
