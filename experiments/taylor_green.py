@@ -2,6 +2,7 @@
 
     python experiments/taylor_green.py                    # n = 25, 50, 100 particles per side, to t = 1
     python experiments/taylor_green.py --n 25 50 --end 0.5
+    python experiments/taylor_green.py --knobs --n 50   # one choice changed at a time, at one n
 
 For each n: the kinetic energy's decay rate (half the slope of ln KE) fitted over t in [0.4, 1] (after
 the start-up) and over the whole run, against b = 8 pi^2 nu / L^2; the largest excess of KE over the
@@ -9,6 +10,10 @@ exact one on the way; the velocity L2 error at the end (sum |u - u_exact|^2 / su
 exact field at the particles' own positions); the wall time of the run (compile included) and its
 steps. The observed order of the L2 error between successive n, and one log-log figure (error
 against dx and against wall time) with the fitted order on it. Time unit L / U.
+
+``--knobs``: at the first n given, the baseline and one choice changed at a time (kernel, h/dx, time-
+step factor, CG tolerance, shifting), each with its error and wall time: which knob buys accuracy
+cheapest (results/taylor_green/knobs.md).
 
 Writes results/taylor_green/{taylor_green.md, taylor_green.json, taylor_green.png}; docs/results.md
 holds the last table.
@@ -28,11 +33,12 @@ import jisph
 from jisph import exact
 
 
-def run(n, end, relaxation_time, shifting, samples=25):
+def run(n, end, relaxation_time, shifting, samples=25, config=None, h_over_dx=1.3):
     sc = jisph.scenes.taylor_green(n=n, shifting=shifting)
     nu = sc.info["nu"]
-    prm = jisph.default_params(sc, relaxation_time=relaxation_time)
-    solver = jisph.make_solver(sc, jisph.Config(ppe={"preconditioner": "jacobi"}), prm)
+    prm = jisph.default_params(sc, relaxation_time=relaxation_time, h_over_dx=h_over_dx)
+    config = jisph.Config(ppe={"preconditioner": "jacobi"}).updated(config or {})
+    solver = jisph.make_solver(sc, config, prm)
     state = solver.init(prm)
     steps = int(round(end / solver.dt))
     chunk = max(1, steps // samples)
@@ -59,15 +65,40 @@ def run(n, end, relaxation_time, shifting, samples=25):
                 shifting=shifting, reallocations=hist.reallocations)
 
 
+KNOBS = [("baseline", {}, {}), ("cubic spline", {"kernel": "cubic_spline"}, {}), ("h/dx 1.1", {}, {"h_over_dx": 1.1}),
+         ("h/dx 1.5", {}, {"h_over_dx": 1.5}), ("CFL 0.1", {"cfl": 0.1}, {}), ("CFL 0.4", {"cfl": 0.4}, {}),
+         ("CG tol 1e-3", {"ppe.tol": 1e-3}, {}), ("CG tol 1e-7", {"ppe.tol": 1e-7}, {}), ("shifting 0.2", {}, {"shifting": 0.2})]
+
+
+def knobs(a):
+    n = a.n[0]
+    head = "| change | wall s | steps | rate [0, t] / exact | KE excess | L2 at t | CG it |"
+    lines = [f"Taylor-Green vortex, Re 100, n = {n}, t = {a.end}", "", head, "|---|---|---|---|---|---|---|"]
+    print(head, flush=True)
+    for name, cfg, kw in KNOBS:
+        r = run(n, a.end, a.relaxation_time, kw.get("shifting", a.shifting), config=cfg,
+                h_over_dx=kw.get("h_over_dx", 1.3))
+        line = (f"| {name} | {r['wall_s']:.0f} | {r['steps']} | {r['rate_all'] / r['exact_rate']:.4f} | "
+                f"{100 * r['ke_excess']:+.1f} % | {100 * r['l2']:.2f} % | {r['cg']:.0f} |")
+        lines.append(line)
+        print(line, flush=True)
+    with open(os.path.join(a.out, "knobs.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("wrote", os.path.join(a.out, "knobs.md"))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, nargs="+", default=[25, 50, 100])
     ap.add_argument("--end", type=float, default=1.0)
     ap.add_argument("--relaxation-time", type=float, default=0.1)
     ap.add_argument("--shifting", type=float, default=0.5)
+    ap.add_argument("--knobs", action="store_true", help="one choice changed at a time at the first n")
     ap.add_argument("--out", default="results/taylor_green")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
+    if a.knobs:
+        return knobs(a)
     rows = []
     head = "| n | dx | steps | wall s | rate [0.4 t, t] / exact | rate [0, t] / exact | KE excess | L2 at t | CG it |"
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]
