@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from . import operators as ops
-from .walls import markers, wall_velocity
+from .walls import marker_linear, markers, wall_velocity
 
 
 class StepContext:
@@ -15,8 +15,10 @@ class StepContext:
     Attributes: dtype, dx, dt, h, x, u (u^n), pf (fluid-row pairs, ``operators.Pairs``), L
     (renormalisation), a_all (Laplacian coefficients), v_all (neighbour volumes), idx_fluid_only,
     idx_wall_local, is_wall_j, surface, config (``jisph.Config``), and the wall data (table, markers,
-    wall_u, wall_n, wall_depth, walls: ``jisph.walls.WallOptions``), space (``jisph.space.Space``
-    of a periodic scene, None in free space: pair vectors by ``jisph.space.displacement``)."""
+    wall_u, wall_n, wall_depth, wall_x, geom, images, walls: ``jisph.walls.WallOptions``), a_f (the
+    Laplacian coefficients of the fluid slots), kernel, offsets (the unit lattice in the support),
+    space (``jisph.space.Space`` of a periodic scene, None in free space: pair vectors by
+    ``jisph.space.displacement``)."""
 
     def __init__(self, **kw):
         self.__dict__.update(kw)
@@ -66,23 +68,33 @@ class StepContext:
 
     def image_velocity(self):
         """u at each wall image (``walls.Images``: the wall's solid on the layers a grid-conforming
-        wall would have), mirrored through the surface: 2U - u' with u' the linear MLS fluid velocity
-        at the image's mirror point (slip: the normal part mirrored only); a dry one takes U."""
+        wall would have), mirrored through the surface: 2U - u' (slip: the normal part of u' - U
+        mirrored only), u' the fluid velocity at the image's mirror point from the linear MLS fit at
+        its wall particle's mirror point X_w + 2 d n (value and slope; one fit per wall particle,
+        not per image); a dry one takes U."""
 
         def f():
-            geom, n_img = self.geom, self.geom.image_offset.shape[1]
-            x_img = (self.wall_x[:, None, :] + geom.image_offset).reshape(-1, self.wall_x.shape[-1])
-            d_img = (self.wall_depth[:, None] - jnp.sum(geom.image_offset * self.wall_n[:, None, :], -1)).reshape(-1)
-            n_rep = jnp.repeat(self.wall_n, n_img, axis=0)
-            t = self.table
-            real = jnp.repeat(t.real, n_img, axis=1)
-            idx = jnp.where(real, (t.idx[:, :, None] * n_img + jnp.arange(n_img)).reshape(t.idx.shape[0], -1),
-                            t.n_wall * n_img)
-            table = t._replace(real=real, idx=idx, pairs=self.images.pairs, volume=self.images.volume,
-                               n_wall=t.n_wall * n_img)
-            mk = markers(table, x_img + 2.0 * d_img[:, None] * n_rep, self.kernel, self.h, self.volume, self.dx,
-                         self.walls.dry_threshold, self.space)
-            return wall_velocity(mk, table, self.u, jnp.repeat(self.wall_u, n_img, axis=0), n_rep, self.walls, self.dx)
+            with jax.named_scope("wall_velocity"):
+                return images()
+
+        def images():
+            geom = self.geom
+            mirror = self.wall_x + 2.0 * self.wall_depth[:, None] * self.wall_n
+            mk = markers(self.table, mirror, self.kernel, self.h, self.volume, self.dx, self.walls.dry_threshold,
+                         self.space)
+            value, slope = marker_linear(mk, self.table, self.u, self.dx, slope=True)  # (n_w, dim), (n_w, dim, dim)
+            x_img = self.wall_x[:, None, :] + geom.image_offset  # (n_w, 3, dim)
+            d_img = self.wall_depth[:, None] - jnp.sum(geom.image_offset * self.wall_n[:, None, :], -1)
+            at = x_img + 2.0 * d_img[..., None] * self.wall_n[:, None, :] - mirror[:, None, :]  # from X'_w
+            um = value[:, None, :] + jnp.einsum("wid,wdk->wik", at, slope)
+            uw = self.wall_u[:, None, :]
+            if self.walls.velocity == "no_slip":
+                u_img = 2.0 * uw - um
+            else:
+                n = self.wall_n[:, None, :]
+                u_img = um - 2.0 * jnp.sum((um - uw) * n, -1, keepdims=True) * n
+            u_img = jnp.where(mk.dry[:, None, None], uw, u_img)
+            return u_img.reshape(-1, u_img.shape[-1])
 
         return self._cached("image_velocity", f)
 

@@ -190,13 +190,14 @@ def markers(table: WallTable, x_markers, kernel, h, volume, dx, dry_threshold, s
     return Markers(w_m, compl, dry, jnp.where(dry, 1.0, compl), -d_m)
 
 
-def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2):
+def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2, slope=False):
     """The linear moving-least-squares value at each marker of fluid row values (n_fluid, dim): the
     constant a of the weighted fit v_i ~ a + b . (x_i - X'), exact for linear fields where the
     Shepard value is not (beside a wall the support is one-sided, and the Shepard value reads the
-    field of the fluid's centroid, up to a spacing away). ``ridge`` (times the weights' sum and dx^2)
-    pulls b towards 0 where the fluid around the marker is too thin to fix a slope, so the value
-    falls back towards the Shepard one there."""
+    field of the fluid's centroid, up to a spacing away). ``ridge`` (times the weights' sum, the
+    offsets in spacings) pulls b towards 0 where the fluid around the marker is too thin to fix a
+    slope, so the value falls back towards the Shepard one there; a dry marker's system is made
+    regular (its value is replaced by the caller)."""
     d = mk.offset / dx  # (R, Kw, dim), in spacings
     dim = d.shape[-1]
     basis = jnp.concatenate([jnp.ones(d.shape[:-1] + (1,), d.dtype), d], -1)  # (R, Kw, 1 + dim)
@@ -205,7 +206,8 @@ def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2):
     m = m + ridge * mk.completeness_safe[:, None, None] * reg + jnp.where(mk.dry, 1.0, 0.0)[:, None, None] * jnp.eye(1 + dim)
     v = table.at_rows(row_values)  # (R, dim)
     rhs = table.to_walls(mk.weight[..., None, None] * basis[..., :, None] * v[:, None, None, :])  # (n_wall, 1+dim, dim)
-    return jnp.linalg.solve(m, rhs)[:, 0, :]
+    fit = jnp.linalg.solve(m, rhs)  # (n_wall, 1 + dim, dim): the value, then the slope per spacing
+    return (fit[:, 0, :], fit[:, 1:, :] / dx) if slope else fit[:, 0, :]
 
 
 def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):
@@ -218,7 +220,7 @@ def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):
     return table.to_walls(mk.weight[..., None] * v[:, None, :]) / mk.completeness_safe[:, None]
 
 
-def wall_velocity(mk: Markers, table: WallTable, u, wall_u, wall_n, options: WallOptions, dx=None):
+def wall_velocity(mk: Markers, table: WallTable, u, wall_u, wall_n, options: WallOptions, dx):
     """u_w from the mirror markers ``mk`` (X_w + 2 d n, whatever the pressure's marker): the fluid
     velocity u' there by linear MLS (``marker_linear``); no-slip 2U - u' (the linear extrapolation
     through the surface), slip mirrors the normal part of u' - U only; a dry marker takes U."""
