@@ -1,6 +1,6 @@
 """The jax-md neighbour backend (Config(neighbors="jax_md"), jisph.neighbors_jax_md) against the own
 search: the same pair sets per row and the same wall table on a dam-break state and on periodic
-states, and the same 40-step dam break to round-off."""
+states, and (under -m slow) the same 40-step dam break to round-off."""
 import dataclasses
 
 import jax.numpy as jnp
@@ -24,20 +24,26 @@ def _solvers(scene, **cfg):
     return p0, [jisph.make_solver(scene, jisph.Config(neighbors=nb, **cfg), p0) for nb in ("own", "jax_md")]
 
 
-def test_the_same_pairs_and_the_same_dam_break():
+def test_the_same_pairs_on_a_dam_break_state():
     scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.02, water_height=0.3)
     p0, solvers = _solvers(scene)
-    runs = []
-    for solver in solvers:
-        st = solver.init(p0)
-        s, hist = jisph.simulate(solver, st, p0, 40, chunk=40)
-        runs.append((st, s, solver))
+    a, b = (s.init(p0).nbrs for s in solvers)
     n_pts = scene.n_fluid + len(solvers[0].walls.x)
-    for k in (0, 1):  # the initial and the final (moved, rebuilt) lists
-        a, b = (r[k].nbrs for r in runs)
-        assert _rows(a.idx, n_pts) == _rows(b.idx, n_pts)
-        assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
-    (_, sa, _), (_, sb, _) = runs
+    assert _rows(a.idx, n_pts) == _rows(b.idx, n_pts)
+    assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
+
+
+@pytest.mark.slow  # two dam-break steps compiled: 33 s
+def test_the_same_dam_break_after_40_steps():
+    """After 40 steps (the lists moved and rebuilt) the same pairs, and the same state to round-off."""
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=0.02, water_height=0.3)
+    p0, solvers = _solvers(scene)
+    ends = [jisph.simulate(solver, solver.init(p0), p0, 40, chunk=40)[0] for solver in solvers]
+    n_pts = scene.n_fluid + len(solvers[0].walls.x)
+    a, b = (e.nbrs for e in ends)
+    assert _rows(a.idx, n_pts) == _rows(b.idx, n_pts)
+    assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
+    sa, sb = ends
     assert float(jnp.max(jnp.abs(sa.x - sb.x))) < 1e-6  # m (measured 6e-8: sums in another order)
     assert float(jnp.max(jnp.abs(sa.p - sb.p))) < 1e-4 * float(jnp.max(jnp.abs(sa.p)))
 

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jisph.pressure import solve
 
@@ -54,6 +55,33 @@ def test_iteration_cap_is_visible_in_the_residual():
     assert int(info.iterations) == 2 and float(info.residual) > 1e-6
 
 
+def test_jax_scipy_cg_solves_and_differentiates_as_the_own_pcg():
+    """``pressure.solve_jax_scipy`` against ``solve`` and the direct solve on an SPD system, with a
+    warm start far from the solution (as a step's last pressure is for the adjoint): the same x and
+    the same derivative (float64)."""
+    from jisph.pressure import solve_jax_scipy
+
+    jax.config.update("jax_enable_x64", True)
+    try:
+        a0 = jnp.asarray(_spd(30, 7))
+        b = jnp.asarray(np.random.default_rng(8).normal(size=30))
+        x0 = 1e3 * jnp.ones(30)
+
+        def loss(s, fn):
+            a = a0 * (1.0 + s * jnp.eye(30))
+            x, _ = fn(lambda v: a @ v, b * s, x0, jnp.diag(a), tol=1e-13, maxiter=500)
+            return jnp.sum(x**2)
+
+        x_js, info = solve_jax_scipy(lambda v: a0 @ v, b, x0, jnp.diag(a0), tol=1e-13, maxiter=500)
+        np.testing.assert_allclose(np.asarray(x_js), np.linalg.solve(np.asarray(a0), np.asarray(b)), rtol=1e-9)
+        assert int(info.iterations) == -1 and float(info.residual) < 1e-10  # the true residual (from x0 = 1e3: 1.1e-11)
+        g_own, g_js = (float(jax.grad(loss)(0.7, fn)) for fn in (solve, solve_jax_scipy))
+        np.testing.assert_allclose(g_js, g_own, rtol=1e-9)
+    finally:
+        jax.config.update("jax_enable_x64", False)
+
+
+@pytest.mark.slow  # two float64 dam-break windows compiled with their gradients: 39 s
 def test_jax_scipy_cg_gives_the_own_pcg_pressure_and_gradient():
     """``ppe.solver="jax_scipy"`` (jax.scipy.sparse.linalg.cg) against the own PCG on the PPEs of a
     dam break's first steps (moving gate), float64: the same pressure and the same d(loss)/d(h/dx),
