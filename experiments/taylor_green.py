@@ -3,6 +3,7 @@
     python experiments/taylor_green.py                    # n = 25, 50, 100 particles per side, to t = 1
     python experiments/taylor_green.py --n 25 50 --end 0.5
     python experiments/taylor_green.py --knobs --n 50   # one choice changed at a time, at one n
+    python experiments/taylor_green.py --dim 3 --n 16 24 --out results/taylor_green_3d   # 3-D, coarse
 
 For each n: the kinetic energy's decay rate (half the slope of ln KE) fitted over t in [0.4, 1] (after
 the start-up) and over the whole run, against b = 8 pi^2 nu / L^2; the largest excess of KE over the
@@ -33,8 +34,8 @@ import jisph
 from jisph import exact
 
 
-def run(n, end, relaxation_time, shifting, samples=25, config=None, h_over_dx=1.3):
-    sc = jisph.scenes.taylor_green(n=n, shifting=shifting)
+def run(n, end, relaxation_time, shifting, samples=25, config=None, h_over_dx=1.3, dim=2):
+    sc = jisph.scenes.taylor_green(dim=dim, n=n, shifting=shifting)
     nu = sc.info["nu"]
     prm = jisph.default_params(sc, relaxation_time=relaxation_time, h_over_dx=h_over_dx)
     config = jisph.Config(ppe={"preconditioner": "jacobi"}).updated(config or {})
@@ -94,6 +95,7 @@ def main():
     ap.add_argument("--relaxation-time", type=float, default=0.1)
     ap.add_argument("--shifting", type=float, default=0.5)
     ap.add_argument("--knobs", action="store_true", help="one choice changed at a time at the first n")
+    ap.add_argument("--dim", type=int, default=2, choices=(2, 3), help="3: the 2-D field in a periodic cube")
     ap.add_argument("--out", default="results/taylor_green")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
@@ -104,7 +106,7 @@ def main():
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     print(head, flush=True)
     for n in a.n:
-        r = run(n, a.end, a.relaxation_time, a.shifting)
+        r = run(n, a.end, a.relaxation_time, a.shifting, dim=a.dim)
         rows.append(r)
         line = (f"| {n} | {r['dx']:.4g} | {r['steps']} | {r['wall_s']:.0f} | {r['rate_late'] / r['exact_rate']:.4f} | "
                 f"{r['rate_all'] / r['exact_rate']:.4f} | {100 * r['ke_excess']:+.1f} % | {100 * r['l2']:.2f} % | "
@@ -120,7 +122,7 @@ def main():
                                                                for r0, r1, o in zip(rows, rows[1:], orders)))
         print(lines[-1])
     with open(os.path.join(a.out, "taylor_green.md"), "w") as f:
-        f.write(f"Taylor-Green vortex, Re 100, t = {a.end}, relaxation time {a.relaxation_time}, shifting "
+        f.write(f"Taylor-Green vortex, {a.dim}-D, Re 100, t = {a.end}, relaxation time {a.relaxation_time}, shifting "
                 f"{a.shifting}\n\n" + "\n".join(lines) + "\n")
     with open(os.path.join(a.out, "taylor_green.json"), "w") as f:
         json.dump(dict(rows=rows, orders=orders), f, indent=1)
