@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from . import operators as ops
-from .walls import marker_linear, markers, wall_velocity
+from .walls import marker_linear, markers, mirrored
 
 
 class StepContext:
@@ -29,18 +29,24 @@ class StepContext:
             self._cache[key] = fn()
         return self._cache[key]
 
-    def wall_velocity(self):
-        """u_w from mirror markers X_w + 2 d n (``jisph.walls.wall_velocity``: no-slip or slip, per
-        WallOptions), whatever the pressure's marker."""
+    def mirror_fit(self):
+        """(markers, value, slope): the linear MLS fit of the fluid velocity at each wall particle's
+        mirror point X_w + 2 d n (``walls.marker_linear``), whatever the pressure's marker; shared by
+        the wall particles' and the images' velocities."""
 
         def f():
             with jax.named_scope("wall_velocity"):
-                mirror = self.wall_x + 2.0 * self.wall_depth[:, None] * self.wall_n
-                mk = markers(self.table, mirror, self.kernel, self.h, self.volume, self.dx, self.walls.dry_threshold,
-                             self.space)
-                return wall_velocity(mk, self.table, self.u, self.wall_u, self.wall_n, self.walls, self.dx)
+                mk = markers(self.table, self.geom.markers(self.wall_x, 2.0), self.kernel, self.h, self.volume, self.dx,
+                             self.walls.dry_threshold, self.space)
+                return (mk,) + marker_linear(mk, self.table, self.u, self.dx, slope=True)
 
-        return self._cached("wall_velocity", f)
+        return self._cached("mirror_fit", f)
+
+    def wall_velocity(self):
+        """u_w of the wall particles from their mirror points (``walls.mirrored``: no-slip or slip, per
+        WallOptions)."""
+        mk, value, _ = self.mirror_fit()
+        return self._cached("wall_velocity", lambda: mirrored(value, self.wall_u, self.wall_n, mk.dry, self.walls))
 
     def neighbour_velocity(self):
         """u_j for every fluid-row pair: fluid velocity, or the wall velocity for wall neighbours."""
@@ -68,32 +74,14 @@ class StepContext:
 
     def image_velocity(self):
         """u at each wall image (``walls.Images``: the wall's solid on the layers a grid-conforming
-        wall would have), mirrored through the surface: 2U - u' (slip: the normal part of u' - U
-        mirrored only), u' the fluid velocity at the image's mirror point from the linear MLS fit at
-        its wall particle's mirror point X_w + 2 d n (value and slope; one fit per wall particle,
-        not per image); a dry one takes U."""
+        wall would have), ``walls.mirrored`` from the fluid velocity at the image's mirror point, read
+        off its wall particle's fit (``mirror_fit``: value and slope; one fit per wall particle, not
+        per image)."""
 
         def f():
-            with jax.named_scope("wall_velocity"):
-                return images()
-
-        def images():
-            geom = self.geom
-            mirror = self.wall_x + 2.0 * self.wall_depth[:, None] * self.wall_n
-            mk = markers(self.table, mirror, self.kernel, self.h, self.volume, self.dx, self.walls.dry_threshold,
-                         self.space)
-            value, slope = marker_linear(mk, self.table, self.u, self.dx, slope=True)  # (n_w, dim), (n_w, dim, dim)
-            x_img = self.wall_x[:, None, :] + geom.image_offset  # (n_w, 3, dim)
-            d_img = self.wall_depth[:, None] - jnp.sum(geom.image_offset * self.wall_n[:, None, :], -1)
-            at = x_img + 2.0 * d_img[..., None] * self.wall_n[:, None, :] - mirror[:, None, :]  # from X'_w
-            um = value[:, None, :] + jnp.einsum("wid,wdk->wik", at, slope)
-            uw = self.wall_u[:, None, :]
-            if self.walls.velocity == "no_slip":
-                u_img = 2.0 * uw - um
-            else:
-                n = self.wall_n[:, None, :]
-                u_img = um - 2.0 * jnp.sum((um - uw) * n, -1, keepdims=True) * n
-            u_img = jnp.where(mk.dry[:, None, None], uw, u_img)
+            mk, value, slope = self.mirror_fit()
+            um = value[:, None, :] + jnp.einsum("wid,wdk->wik", self.geom.image_mirror_offset, slope)
+            u_img = mirrored(um, self.wall_u[:, None, :], self.wall_n[:, None, :], mk.dry, self.walls)
             return u_img.reshape(-1, u_img.shape[-1])
 
         return self._cached("image_velocity", f)

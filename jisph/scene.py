@@ -12,6 +12,7 @@ import numpy as np
 
 from .effects import Effect
 from .geometry import Shape
+from .space import make_space
 from .validate import check
 
 
@@ -116,8 +117,7 @@ class Scene:
                     raise ValueError(f"{who}: the periodic axis {a}'s extent {hi[a] - lo[a]} m is not a whole number of "
                                      f"spacings dx = {self.dx} ({cells:.6g})")
             object.__setattr__(self, "periodic", tuple(bool(v) for v in per))
-            m = np.asarray(per)  # the fluid wrapped into the box along them
-            object.__setattr__(self, "fluid_x", np.where(m, lo + np.mod(self.fluid_x - lo, hi - lo), self.fluid_x))
+            object.__setattr__(self, "fluid_x", make_space((lo, hi), per).wrap_numpy(self.fluid_x))  # into the box
         if not isinstance(self.free_surface, (bool, np.bool_)):
             raise ValueError(f"{who}: Scene.free_surface must be true or false, got {self.free_surface!r}")
         if self.grid_origin is not None and not (len(self.grid_origin) == dim and np.all(np.isfinite(self.grid_origin))):

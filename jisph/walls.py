@@ -66,6 +66,10 @@ class WallGeometry:
         offset, volume = wall_images(scene.shapes, walls, dx)
         self.image_offset = jnp.asarray(offset, dtype)  # (n, 3, dim)
         self.image_volume = jnp.asarray(volume, dtype)  # (n, 3)
+        # each image's mirror point X + 2 d n from its wall particle's, X_w + 2 d_w n: the image offset
+        # reflected in the surface plane (the viscous wall term, ``StepContext.image_velocity``)
+        n = np.asarray(walls.normal, float)[:, None, :]
+        self.image_mirror_offset = jnp.asarray(offset - 2.0 * np.sum(offset * n, -1, keepdims=True) * n, dtype)
         self.dtype = dtype
         self.motions = [b.motion for b in scene.bodies]
         self.any_moving = any(m is not None for m in self.motions)
@@ -220,17 +224,15 @@ def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):
     return table.to_walls(mk.weight[..., None] * v[:, None, :]) / mk.completeness_safe[:, None]
 
 
-def wall_velocity(mk: Markers, table: WallTable, u, wall_u, wall_n, options: WallOptions, dx):
-    """u_w from the mirror markers ``mk`` (X_w + 2 d n, whatever the pressure's marker): the fluid
-    velocity u' there by linear MLS (``marker_linear``); no-slip 2U - u' (the linear extrapolation
-    through the surface), slip mirrors the normal part of u' - U only; a dry marker takes U."""
-    um = marker_linear(mk, table, u, dx)
+def mirrored(um, wall_u, wall_n, dry, options: WallOptions):
+    """The wall value of a fluid velocity ``um`` read at a mirror point: no-slip 2U - u' (the linear
+    extrapolation through the surface), slip mirrors the normal part of u' - U only; a dry one takes U
+    (shapes broadcast: (n, dim) or (n, k, dim) with ``dry`` of the leading shape)."""
     if options.velocity == "no_slip":
         uw = 2.0 * wall_u - um
     else:
-        rel = um - wall_u
-        uw = um - 2.0 * jnp.sum(rel * wall_n, -1, keepdims=True) * wall_n
-    return jnp.where(mk.dry[:, None], wall_u, uw)
+        uw = um - 2.0 * jnp.sum((um - wall_u) * wall_n, -1, keepdims=True) * wall_n
+    return jnp.where(dry.reshape(dry.shape + (1,) * (um.ndim - dry.ndim)), wall_u, uw)
 
 
 class PairKinematics(NamedTuple):
