@@ -6,7 +6,7 @@
 The run's velocities on the vertical (u) and horizontal (v) centrelines, at Ghia et al.'s points
 (``jisph.exact.ghia_re100``, the wall points left out), as the kernel-weighted (Shepard) mean of the
 particles within the support around each point; their largest and RMS differences from Ghia's over
-U, at the end and one time unit before (how steady the run is). Writes
+U, at the end and one time unit before (how steady the run is); the wall time without compilation. Writes
 results/cavity/{cavity.md, cavity.json, cavity.png}; docs/results.md holds the last table.
 """
 from __future__ import annotations
@@ -45,6 +45,31 @@ def errors(x, u, h, kernel, length, speed):
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2))), us / speed, vs / speed
 
 
+def run(n, end, relaxation_time=0.1, config=None, h_over_dx=None, shifting=0.5, boundary="mvmrg"):
+    """One cavity from rest to ``end`` (L/U): its centreline errors at the end and one time unit
+    before, the wall time without compilation. ``config``: Config overrides ({"kernel": ...})."""
+    sc = jisph.scenes.lid_driven_cavity(n=n, shifting=shifting)
+    prm = jisph.default_params(sc, relaxation_time=relaxation_time, boundary=boundary,
+                               **({"h_over_dx": h_over_dx} if h_over_dx else {}))
+    solver = jisph.make_solver(sc, jisph.Config(boundary=boundary).updated(config or {}), prm)
+    h = float(prm.h_over_dx) * sc.dx
+    kernel = get_kernel(solver.config.kernel, 2)
+    L, U = sc.info["length"], sc.info["speed"]
+    state = solver.init(prm)
+    n_before = int(round((end - 1.0) / solver.dt))
+    n_after = int(round(end / solver.dt)) - n_before
+    t0 = time.perf_counter()
+    state, h1 = jisph.simulate(solver, state, prm, n_before, chunk=500)
+    before = errors(np.asarray(state.x), np.asarray(state.u), h, kernel, L, U)
+    state, h2 = jisph.simulate(solver, state, prm, n_after, chunk=500)
+    compile_s = h1.compile_time + h2.compile_time
+    wall = time.perf_counter() - t0 - compile_s
+    e_max, e_rms, us, vs = errors(np.asarray(state.x), np.asarray(state.u), h, kernel, L, U)
+    cg = float(np.mean(np.concatenate([h1.array("cg_iterations"), h2.array("cg_iterations")])))
+    return dict(n=n, dx=1.0 / n, end=end, steps=int(state.step), wall_s=wall, compile_s=compile_s, max=e_max,
+                rms=e_rms, max_before=before[0], cg=cg, u=us.tolist(), v=vs.tolist())
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=100)
@@ -54,24 +79,10 @@ def main():
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
     jisph.enable_compilation_cache()
-    sc = jisph.scenes.lid_driven_cavity(n=a.n)
-    prm = jisph.default_params(sc, relaxation_time=a.relaxation_time)
-    solver = jisph.make_solver(sc, jisph.Config(), prm)
-    h = float(prm.h_over_dx) * sc.dx
-    kernel = get_kernel(solver.config.kernel, 2)
-    L, U = sc.info["length"], sc.info["speed"]
-    state = solver.init(prm)
-    t0 = time.time()
-    n_before = int(round((a.end - 1.0) / solver.dt))
-    state, h1 = jisph.simulate(solver, state, prm, n_before, chunk=500)
-    before = errors(np.asarray(state.x), np.asarray(state.u), h, kernel, L, U)
-    state, h2 = jisph.simulate(solver, state, prm, int(round(a.end / solver.dt)) - n_before, chunk=500)
-    wall = time.time() - t0
-    x, u = np.asarray(state.x), np.asarray(state.u)
-    e_max, e_rms, us, vs = errors(x, u, h, kernel, L, U)
-    cg = float(np.mean(np.concatenate([h1.array("cg_iterations"), h2.array("cg_iterations")])))
-    line = (f"| {a.n} | {a.end:g} | {int(state.step)} | {wall:.0f} | {e_max:.4f} | {e_rms:.4f} | {before[0]:.4f} | "
-            f"{cg:.1f} |")
+    r = run(a.n, a.end, a.relaxation_time)
+    us, vs = np.array(r["u"]), np.array(r["v"])
+    line = (f"| {a.n} | {a.end:g} | {r['steps']} | {r['wall_s']:.0f} | {r['max']:.4f} | {r['rms']:.4f} | "
+            f"{r['max_before']:.4f} | {r['cg']:.1f} |")
     head = ("| n | t (L/U) | steps | wall s | largest difference / U | RMS / U | largest, 1 L/U before | CG it |\n"
             "|---|---|---|---|---|---|---|---|")
     print(head)
@@ -80,8 +91,7 @@ def main():
         f.write(f"Lid-driven cavity, Re 100, against Ghia et al. (1982)\n\n{head}\n{line}\n")
     (yg, ug), (xg, vg) = exact.ghia_re100()
     with open(os.path.join(a.out, "cavity.json"), "w") as f:
-        json.dump(dict(n=a.n, end=a.end, wall_s=wall, max=e_max, rms=e_rms, max_before=before[0],
-                       u=us.tolist(), v=vs.tolist(), y=yg[1:-1].tolist(), x=xg[1:-1].tolist()), f, indent=1)
+        json.dump(dict(r, y=yg[1:-1].tolist(), x=xg[1:-1].tolist()), f, indent=1)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -8,7 +8,7 @@ For each case: the start-up at t = 0.1 s against the series solution, and at t =
 mode has decayed to 5e-5) the centreline speed and the profile's RMS error against the parabola,
 both over the steady centreline speed U; the mean error of the first two layers at each wall (for an
 offset below 0.5 the bottom wall's first wall layer lies (0.5 + offset) dx inside it, the top wall's
-(0.5 - offset) dx); the wall time. Morris et al. (1997)'s case: H = 1 mm, nu = 1e-6 m^2/s,
+(0.5 - offset) dx); the wall time (without compilation). Morris et al. (1997)'s case: H = 1 mm, nu = 1e-6 m^2/s,
 U = 1.25e-5 m/s.
 
 Writes results/poiseuille/{poiseuille.md, poiseuille.json}; docs/results.md holds the last table.
@@ -38,20 +38,27 @@ def _errors(scene, state):
                 bottom=wall((0, 1)), top=wall((n - 2, n - 1)))
 
 
-def run(n, offset, boundary):
+def run(n, offset, boundary, config=None, h_over_dx=None):
+    """One channel to t = 1 s: the errors at t = 0.1 s and 1 s, the wall time without compilation.
+    ``config``: Config overrides ({"kernel": ...}); ``h_over_dx``: the smoothing length's."""
     scene = jisph.scenes.poiseuille(n=n, offset=offset)
-    prm = jisph.default_params(scene, boundary=boundary)
-    solver = jisph.make_solver(scene, jisph.Config(ppe={"preconditioner": "jacobi"}, boundary=boundary), prm)
+    prm = jisph.default_params(scene, boundary=boundary, **({"h_over_dx": h_over_dx} if h_over_dx else {}))
+    config = jisph.Config(ppe={"preconditioner": "jacobi"}, boundary=boundary).updated(config or {})
+    solver = jisph.make_solver(scene, config, prm)
     state = solver.init(prm)
-    t0 = time.time()
     n1 = int(round(0.1 / solver.dt))
-    state, _ = jisph.simulate(solver, state, prm, n1, chunk=min(n1, 500))
-    early = _errors(scene, state)
     n2 = int(round(1.0 / solver.dt)) - n1
-    state, hist = jisph.simulate(solver, state, prm, n2, chunk=500)
+    c1 = min(n1, 500)
+    t0 = time.perf_counter()
+    state, h1 = jisph.simulate(solver, state, prm, n1, chunk=c1)
+    early = _errors(scene, state)
+    state, h2 = jisph.simulate(solver, state, prm, n2, chunk=500)
+    compile_s = h1.compile_time + h2.compile_time
+    wall = time.perf_counter() - t0 - compile_s
     late = _errors(scene, state)
-    return dict(n=n, offset=offset, boundary=boundary, steps=int(state.step), wall_s=time.time() - t0,
-                start_rms=early["rms"], **late)
+    cg = float(np.mean(np.concatenate([h1.array("cg_iterations"), h2.array("cg_iterations")])))
+    return dict(n=n, dx=scene.dx / scene.info["width"], offset=offset, boundary=boundary, steps=int(state.step),
+                wall_s=wall, compile_s=compile_s, cg=cg, start_rms=early["rms"], **late)
 
 
 def main():

@@ -2,19 +2,17 @@
 
     python experiments/taylor_green.py                    # n = 25, 50, 100 particles per side, to t = 1
     python experiments/taylor_green.py --n 25 50 --end 0.5
-    python experiments/taylor_green.py --knobs --n 50   # one choice changed at a time, at one n
     python experiments/taylor_green.py --dim 3 --n 16 24 --out results/taylor_green_3d   # 3-D, coarse
 
 For each n: the kinetic energy's decay rate (half the slope of ln KE) fitted over t in [0.4, 1] (after
 the start-up) and over the whole run, against b = 8 pi^2 nu / L^2; the largest excess of KE over the
 exact one on the way; the velocity L2 error at the end (sum |u - u_exact|^2 / sum |u_exact|^2, the
-exact field at the particles' own positions); the wall time of the run (compile included) and its
+exact field at the particles' own positions); the wall time of the run (without compilation) and its
 steps. The observed order of the L2 error between successive n, and one log-log figure (error
 against dx and against wall time) with the fitted order on it. Time unit L / U.
 
-``--knobs``: at the first n given, the baseline and one choice changed at a time (kernel, h/dx, time-
-step factor, CG tolerance, shifting), each with its error and wall time: which knob buys accuracy
-cheapest (results/taylor_green/knobs.md).
+One choice changed at a time (kernel, h/dx, time-step factor, CG tolerance, shifting): the accuracy-
+cost sweep, ``python experiments/accuracy_cost.py --cases taylor_green``.
 
 Writes results/taylor_green/{taylor_green.md, taylor_green.json, taylor_green.png}; docs/results.md
 holds the last table.
@@ -44,14 +42,15 @@ def run(n, end, relaxation_time, shifting, samples=25, config=None, h_over_dx=1.
     steps = int(round(end / solver.dt))
     chunk = max(1, steps // samples)
     ke0 = float(jnp.mean(jnp.sum(state.u**2, -1)))
-    t0 = time.time()
+    t0 = time.perf_counter()
     # simulate re-allocates the neighbour list on overflow and redoes the chunk
     state, hist = jisph.simulate(solver, state, prm, steps, chunk=chunk)
     done = int(state.step)
     t_hist = np.array([0.0] + [sn["t"] for sn in hist.snapshots])
     ke_hist = np.array([ke0] + [float(np.mean(np.sum(sn["u"] ** 2, -1))) for sn in hist.snapshots])
     cg = hist.array("cg_iterations")
-    wall = time.time() - t0
+    compile_s = hist.compile_time
+    wall = time.perf_counter() - t0 - compile_s
     t_hist, ke_hist = np.asarray(t_hist), np.asarray(ke_hist)
     b = exact.taylor_green_decay_rate(nu=nu)
     late = t_hist >= 0.4 * t_hist[-1]
@@ -61,31 +60,9 @@ def run(n, end, relaxation_time, shifting, samples=25, config=None, h_over_dx=1.
     u_ex, _ = exact.taylor_green(np.asarray(state.x), float(state.t), nu=nu)
     u = np.asarray(state.u)
     l2 = float(np.sqrt(np.sum((u - u_ex) ** 2) / np.sum(u_ex**2)))
-    return dict(n=n, dx=sc.dx, steps=done, t=float(t_hist[-1]), wall_s=wall, exact_rate=b, rate_late=float(rate_late),
+    return dict(n=n, dx=sc.dx, steps=done, t=float(t_hist[-1]), wall_s=wall, compile_s=compile_s, exact_rate=b, rate_late=float(rate_late),
                 rate_all=float(rate_all), ke_excess=excess, l2=l2, cg=float(np.mean(cg)), relaxation_time=relaxation_time,
                 shifting=shifting, reallocations=hist.reallocations)
-
-
-KNOBS = [("baseline", {}, {}), ("cubic spline", {"kernel": "cubic_spline"}, {}), ("h/dx 1.1", {}, {"h_over_dx": 1.1}),
-         ("h/dx 1.5", {}, {"h_over_dx": 1.5}), ("CFL 0.1", {"cfl": 0.1}, {}), ("CFL 0.4", {"cfl": 0.4}, {}),
-         ("CG tol 1e-3", {"ppe.tol": 1e-3}, {}), ("CG tol 1e-7", {"ppe.tol": 1e-7}, {}), ("shifting 0.2", {}, {"shifting": 0.2})]
-
-
-def knobs(a):
-    n = a.n[0]
-    head = "| change | wall s | steps | rate [0, t] / exact | KE excess | L2 at t | CG it |"
-    lines = [f"Taylor-Green vortex, Re 100, n = {n}, t = {a.end}", "", head, "|---|---|---|---|---|---|---|"]
-    print(head, flush=True)
-    for name, cfg, kw in KNOBS:
-        r = run(n, a.end, a.relaxation_time, kw.get("shifting", a.shifting), config=cfg,
-                h_over_dx=kw.get("h_over_dx", 1.3))
-        line = (f"| {name} | {r['wall_s']:.0f} | {r['steps']} | {r['rate_all'] / r['exact_rate']:.4f} | "
-                f"{100 * r['ke_excess']:+.1f} % | {100 * r['l2']:.2f} % | {r['cg']:.0f} |")
-        lines.append(line)
-        print(line, flush=True)
-    with open(os.path.join(a.out, "knobs.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("wrote", os.path.join(a.out, "knobs.md"))
 
 
 def main():
@@ -94,13 +71,10 @@ def main():
     ap.add_argument("--end", type=float, default=1.0)
     ap.add_argument("--relaxation-time", type=float, default=0.1)
     ap.add_argument("--shifting", type=float, default=0.5)
-    ap.add_argument("--knobs", action="store_true", help="one choice changed at a time at the first n")
     ap.add_argument("--dim", type=int, default=2, choices=(2, 3), help="3: the 2-D field in a periodic cube")
     ap.add_argument("--out", default="results/taylor_green")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
-    if a.knobs:
-        return knobs(a)
     rows = []
     head = "| n | dx | steps | wall s | rate [0.4 t, t] / exact | rate [0, t] / exact | KE excess | L2 at t | CG it |"
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]

@@ -50,6 +50,7 @@ class History:
     diagnostics: dict = field(default_factory=dict)
     snapshots: list = field(default_factory=list)  # dicts with t, x, u, p (fluid) and p_wall (wall particles)
     wall_time: float = 0.0
+    compile_time: float = 0.0  # of wall_time: compiling chunks (the first of each size, each re-allocation's)
     reallocations: int = 0
     last_state: object = None  # the state after the last finished chunk (what an interrupted run keeps)
     warnings: list = field(default_factory=list)  # solver health, one line per chunk that had trouble
@@ -179,7 +180,11 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
     tries = 0
     hist.last_state = state
     while k < n_chunks:
-        new, diag = make_chunk(solver.step, sizes[k])(state, params)
+        run_chunk = make_chunk(solver.step, sizes[k])
+        tc = time.perf_counter()
+        run_chunk.lower(state, params).compile()  # cached after the first time: timed apart from the run
+        hist.compile_time += time.perf_counter() - tc
+        new, diag = run_chunk(state, params)
         if bool(jnp.any(diag.overflow)):
             # redo the chunk from its start with a larger list: the most neighbours now times
             # Config.neighbor_capacity plus a tenth of the old width (at least 4 slots), doubling
@@ -225,7 +230,7 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
         res = float(jnp.max(diag.cg_residual))
         if res > 10 * solver.config.ppe.tol:
             hist.warnings.append(f"t = {float(new.t):.4g} s: CG relative residual up to {res:.2e} (cg_tol {solver.config.ppe.tol:g})")
-        if int(jnp.min(diag.n_surface)) == 0:
+        if solver.scene.free_surface and int(jnp.min(diag.n_surface)) == 0:  # a closed box has none by design
             hist.warnings.append(f"t = {float(new.t):.4g} s: no free-surface particle (the PPE has no Dirichlet row)")
         state = new
         hist.append(diag)

@@ -21,6 +21,8 @@ def test_taylor_green_decays_at_the_exact_rate():
     steps = int(round(1.0 / solver.dt))
     s, hist = jisph.simulate(solver, s0, prm, steps, chunk=steps)
     assert int(np.max(hist.array("n_surface"))) == 0  # a closed domain: no free-surface rows
+    assert not any("free-surface" in w for w in hist.warnings)  # and no warning that it has none
+    assert 0.0 < hist.compile_time < hist.wall_time
     nu, t = sc.info["nu"], float(s.t)
     ke = lambda st: float(jnp.mean(jnp.sum(st.u**2, -1)))
     rate = -0.5 * np.log(ke(s) / ke(s0)) / t
