@@ -1,11 +1,13 @@
-"""Where the step's time goes: a ``jax.profiler`` trace of one compiled chunk of the 2-D Lobovsky dam
-break (scene, parameters and settings as experiments/lobovsky.py runs it), its thunk time summed by
+"""Where the step's time goes: a ``jax.profiler`` trace of one compiled chunk of the Lobovsky dam
+break, 2-D or 3-D (scene, parameters and settings as experiments/lobovsky.py runs it), its thunk time summed by
 the step's stages (``jisph.step.STAGES``, named in the compiled program by ``jax.named_scope``) and by
 operation, beside the floor of experiments/benchmark.py measured on the same state.
 
     python experiments/profile_step.py                         # dx 5 mm, 50 steps from t* 2
     python experiments/profile_step.py --dx 0.0035 --tstar 1   # the issue's 20k particles
     python experiments/profile_step.py --fast                  # lobovsky.py --fast's settings
+    python experiments/profile_step.py --dim 3 --dx 0.02 --tstar 0.2 --steps 10   # 3-D, H = 600 mm
+    python experiments/profile_step.py --dim 3 --dx 0.02 --tstar 0.2 --steps 10 --no-gate
 
 Prints the chunk's wall time per step (best of 3), the thunk time per step (the thunks of both
 cores added: more than the wall time where they overlap), and per stage its thunk ms per step, its
@@ -125,13 +127,16 @@ def main(argv=None):
     ap.add_argument("--tstar", type=float, default=2.0, help="t* run before the profiled chunk (the flow developed)")
     ap.add_argument("--steps", type=int, default=50, help="steps in the profiled chunk")
     ap.add_argument("--fast", action="store_true", help="lobovsky.py --fast's settings (cfl 0.4, one solve per step)")
+    ap.add_argument("--dim", type=int, default=2, choices=(2, 3), help="3: the seed paper's H = 600 mm case")
+    ap.add_argument("--no-gate", action="store_true", help="the water column released at t = 0, no gate")
     ap.add_argument("--out", default="results/profile")
     a = ap.parse_args(argv)
     if a.dx <= 0 or a.steps < 1 or a.tstar < 0:
         ap.error("--dx must be positive, --steps at least 1 and --tstar not negative")
     os.makedirs(a.out, exist_ok=True)
 
-    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3, gate_speed=4.53, shifting=SHIFTING,
+    scene = jisph.scenes.lobovsky_dam_break(dim=a.dim, dx=a.dx, water_height=0.3 if a.dim == 2 else 0.6,
+                                            gate_speed=None if a.no_gate else 4.53, shifting=SHIFTING,
                                             wall_friction=WALL_FRICTION)
     params = jisph.default_params(scene, sound_speed=SOUND_SPEED, relaxation_time=RELAXATION_TIME)
     config = jisph.Config(h_over_dx_max=1.4).updated(FAST if a.fast else {})
@@ -160,7 +165,7 @@ def main(argv=None):
     order = [s for s in STAGES if s in by_stage] + sorted(s for s in by_stage if s not in STAGES)
     rows = [dict(stage=s, thunk_ms=by_stage[s], share=by_stage[s] / total, matvecs=by_stage[s] / (1e3 * matvec),
                  largest={k: v for k, v in by_op[s].most_common(4)}) for s in order]
-    summary = dict(dx=a.dx, fast=a.fast, n_fluid=scene.n_fluid, n_total=scene.n_fluid + len(solver.walls.x),
+    summary = dict(dim=a.dim, gate=not a.no_gate, dx=a.dx, fast=a.fast, n_fluid=scene.n_fluid, n_total=scene.n_fluid + len(solver.walls.x),
                    t_star=float(state.t) / T, steps=a.steps, wall_ms_per_step=1e3 * wall, thunk_ms_per_step=total,
                    cg_per_step=cg, floor_ms=1e3 * (t_nb + t_k), neighbour_rebuild_ms=1e3 * t_nb,
                    matvec_ms=1e3 * matvec, step_over_floor=wall / (t_nb + t_k), stages=rows)
@@ -175,7 +180,8 @@ def main(argv=None):
     with open(os.path.join(a.out, "profile.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(a.out, "profile.md"), "w") as f:
-        f.write(f"2-D Lobovsky dam break, dx {a.dx * 1e3:g} mm{' (--fast)' if a.fast else ''}, {summary['n_total']} "
+        f.write(f"{a.dim}-D Lobovsky dam break{', no gate' if a.no_gate else ''}, dx {a.dx * 1e3:g} mm"
+                f"{' (--fast)' if a.fast else ''}, {summary['n_total']} "
                 f"particles, {a.steps} steps from t* {summary['t_star']:.2f}: wall {1e3 * wall:.1f} ms per step, "
                 f"thunks {total:.1f} ms, CG {cg:.1f}, floor {summary['floor_ms']:.1f} ms, step / floor "
                 f"{summary['step_over_floor']:.2f}\n\n" + "\n".join(lines) + "\n")

@@ -204,14 +204,22 @@ def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2, slo
     regular (its value is replaced by the caller)."""
     d = mk.offset / dx  # (R, Kw, dim), in spacings
     dim = d.shape[-1]
-    basis = jnp.concatenate([jnp.ones(d.shape[:-1] + (1,), d.dtype), d], -1)  # (R, Kw, 1 + dim)
-    m = table.to_walls(mk.weight[..., None, None] * basis[..., :, None] * basis[..., None, :])  # (n_wall, 1+dim, 1+dim)
-    reg = jnp.diag(jnp.concatenate([jnp.zeros((1,), d.dtype), jnp.ones((dim,), d.dtype)]))
-    m = m + ridge * mk.completeness_safe[:, None, None] * reg + jnp.where(mk.dry, 1.0, 0.0)[:, None, None] * jnp.eye(1 + dim)
+    w = mk.weight
     v = table.at_rows(row_values)  # (R, dim)
-    rhs = table.to_walls(mk.weight[..., None, None] * basis[..., :, None] * v[:, None, None, :])  # (n_wall, 1+dim, dim)
-    fit = jnp.linalg.solve(m, rhs)  # (n_wall, 1 + dim, dim): the value, then the slope per spacing
-    return (fit[:, 0, :], fit[:, 1:, :] / dx) if slope else fit[:, 0, :]
+    dry = jnp.where(mk.dry, 1.0, 0.0)
+    # the normal equations [[S, s^T], [s, M]] [a; b] = [r; R] by their Schur complement
+    # C = M - s s^T / S, a dim x dim solve in closed form: a batched LU of the (1 + dim) system cost
+    # 49 of the 3-D dam break's 219 ms per step (dx 20 mm, 30k wall particles)
+    S = mk.completeness + dry  # = sum of the weights (+1 where dry: a regular system)
+    s_ = table.to_walls(w[..., None] * d)  # (n_wall, dim)
+    M = table.to_walls(w[..., None, None] * d[..., :, None] * d[..., None, :])
+    M = M + (ridge * mk.completeness_safe + dry)[:, None, None] * jnp.eye(dim, dtype=d.dtype)
+    r = table.to_walls(w[..., None] * v[:, None, :])  # (n_wall, dim_v)
+    R = table.to_walls(w[..., None, None] * d[..., :, None] * v[:, None, None, :])  # (n_wall, dim, dim_v)
+    C = M - s_[:, :, None] * s_[:, None, :] / S[:, None, None]
+    b = jnp.einsum("nij,njk->nik", ops.small_inv(C), R - s_[:, :, None] * r[:, None, :] / S[:, None, None])
+    a = (r - jnp.einsum("ni,nik->nk", s_, b)) / S[:, None]  # the value at the marker, then the slope per spacing
+    return (a, b / dx) if slope else a
 
 
 def marker_shepard(mk: Markers, table: WallTable, row_values, pair_offset=None):

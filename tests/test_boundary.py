@@ -141,3 +141,37 @@ def test_a_treatment_must_be_a_frozen_dataclass_with_the_protocol():
     with pytest.raises(TypeError, match="'wall_diagonal'"):
         register(NoSolve)
     assert "y" not in BOUNDARIES
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_mirror_point_fit_is_exact_for_a_linear_field(dim):
+    """walls.marker_linear (the closed-form Schur-complement solve of the weighted linear fit at each
+    wall particle's mirror point) returns a linear field's value and slope there, to round-off, at
+    every wet marker of a tank 0.3 dx off the grid; the ridge is off (it pulls the slope to 0)."""
+    from jax import numpy as jnp
+
+    from jisph import walls as wl
+    from jisph.kernels import get_kernel
+
+    with jax.enable_x64(True):
+        dx = 0.05
+        scene = jisph.scenes.hydrostatic_tank(dim=dim, dx=dx, offset=0.3)
+        params = jisph.default_params(scene)
+        solver = jisph.make_solver(scene, jisph.Config(dtype="float64"), params)
+        state = solver.init(params)
+        geom = wl.WallGeometry(scene, solver.walls, dx, jnp.float64)
+        x = state.x
+        pts = jnp.concatenate([x, geom.x0])
+        n_f, n_w = scene.n_fluid, geom.n
+        kernel, h = get_kernel(solver.config.kernel, dim), 1.3 * dx
+        table = wl.wall_table(state.nbrs, x, pts, n_f, n_w, kernel, h, geom.volume)
+        xm = geom.markers(geom.x0, 2.0)
+        mk = wl.markers(table, xm, kernel, h, dx**dim, dx, 0.5)
+        A = jnp.asarray(np.arange(1.0, 1.0 + dim * dim).reshape(dim, dim) / 7.0)
+        c = jnp.arange(dim) + 0.5
+        value, slope = wl.marker_linear(mk, table, x @ A.T + c, dx, ridge=0.0, slope=True)
+        wet = ~np.asarray(mk.dry)
+        assert wet.sum() > 10
+        np.testing.assert_allclose(np.asarray(value)[wet], np.asarray(xm @ A.T + c)[wet], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(slope)[wet], np.broadcast_to(np.asarray(A.T), (int(wet.sum()), dim, dim)),
+                                   atol=1e-8)
