@@ -4,6 +4,7 @@
     python experiments/benchmark.py --full     # 2-D up to 192k particles, 3-D up to 57k (about 22 min on 2 cores)
     python experiments/benchmark.py --dx2 0.0035 --dx3 --jacobi   # one size, with the Jacobi solve beside it
     python experiments/benchmark.py --neighbours   # the own neighbour search against jax-md's, rebuild times
+    python experiments/benchmark.py --scenes --steps 10   # cost per fluid particle: gates, at rest, 2-D / 3-D
 
 For each case (the 2-D Lobovsky H = 300 mm dam break with its gate, and the 3-D still tank) and each
 dx it builds the solver, runs a warm-up chunk (compilation plus ``--warm`` steps), then times one
@@ -30,6 +31,14 @@ machine and on what else runs; the ratios in one run are the comparable numbers.
 search, ``jisph.neighbors``, and jax-md's, ``jisph.neighbors_jax_md``) on the same state, best of 5:
 the 2-D dam break and the 3-D tank at the sizes given (after the warm-up steps) and the periodic
 Taylor-Green box (n = 100, 3-D n = 24). Writes results/benchmark/neighbours.md.
+
+``--scenes``: the step's cost per fluid particle in scenes that differ in what moves and how much
+wall they carry, on the same machine in one run: the 2-D dam break at dx 5 mm (gate), the seed
+paper's 3-D H = 600 mm dam break at dx 20 mm with its gate and without, and the bunny at dx 20 mm
+with its gates and at rest (scenes/bunny_3d.toml, ``at_rest``). Each after ``--warm`` steps, one
+chunk of ``--steps`` timed, the scenes in turn three times, best of 3; prints ms per step and us per fluid particle-step, and the
+ratios gated / ungated, at rest / gated (per fluid particle) and 3-D / 2-D. Writes
+results/benchmark/scenes.md.
 """
 from __future__ import annotations
 
@@ -175,6 +184,58 @@ def neighbour_backends(cases, n_warm, out):
     print(f"wrote {out}/neighbours.md")
 
 
+def scene_costs(warm, steps, out):
+    """--scenes: one line per scene and the ratios between them (see the module's docstring)."""
+    from jisph.scenefile import build, load_scene_file
+
+    bunny = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scenes", "bunny_3d.toml")
+    lob = jisph.scenes.lobovsky_dam_break
+    cases = [("dam break 2-D dx 5 mm, gate", lambda: lob(dim=2, dx=0.005, water_height=0.3)),
+             ("dam break 3-D H 600 mm dx 20 mm, gate", lambda: lob(dim=3, dx=0.02, water_height=0.6)),
+             ("dam break 3-D H 600 mm dx 20 mm, no gate", lambda: lob(dim=3, dx=0.02, water_height=0.6, gate_speed=None)),
+             ("bunny dx 20 mm, gates", lambda: load_scene_file(bunny)),
+             ("bunny dx 20 mm, at rest", lambda: load_scene_file(bunny, ["parameters.at_rest=true"]))]
+    built = {}
+    for name, make in cases:
+        made = make()
+        if hasattr(made, "scene"):  # a scene file's spec
+            solver, params = build(made)
+            scene = made.scene
+        else:
+            scene = made
+            params = jisph.default_params(scene)
+            solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=1.4), params)
+        state = solver.init(params)
+        state, _ = jisph.simulate(solver, state, params, warm, chunk=warm)
+        run = make_chunk(solver.step, steps)
+        jax.block_until_ready(run(state, params))
+        built[name] = (scene, solver, params, state, run)
+    # round robin, best of 3 each: the machine's drift falls on every scene alike
+    best, cg = {name: math.inf for name in built}, {}
+    for _ in range(3):
+        for name, (scene, solver, params, state, run) in built.items():
+            t0 = time.perf_counter()
+            _, diag = jax.block_until_ready(run(state, params))
+            best[name] = min(best[name], (time.perf_counter() - t0) / steps)
+            cg[name] = float(np.mean(np.asarray(diag.cg_iterations)))
+    head = "| scene | fluid | wall | ms / step | us / fluid particle-step | CG it / step |"
+    lines, cost = [head, "|---|---|---|---|---|---|"], {}
+    print(head, flush=True)
+    for name, (scene, solver, params, state, run) in built.items():
+        cost[name] = best[name] / scene.n_fluid
+        line = (f"| {name} | {scene.n_fluid} | {len(solver.walls.x)} | {1e3 * best[name]:.1f} | {1e6 * cost[name]:.1f} | "
+                f"{cg[name]:.1f} |")
+        lines.append(line)
+        print(line, flush=True)
+    c = list(cost.values())
+    lines += ["", f"3-D gate / no gate: {c[1] / c[2]:.2f} per step; bunny at rest / gates per fluid particle: "
+                  f"{c[4] / c[3]:.2f}; 3-D (no gate) / 2-D per fluid particle-step: {c[2] / c[0]:.1f}"]
+    print(lines[-1])
+    with open(os.path.join(out, "scenes.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {out}/scenes.md")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--full", action="store_true", help="2-D up to 192k particles, 3-D up to 57k")
@@ -188,9 +249,13 @@ def main(argv=None):
     ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
                     help="jisph.Config fields and dotted options, e.g. neighbor_capacity=1.3 ppe.tol=1e-4 (values read as TOML)")
     ap.add_argument("--neighbours", action="store_true", help="time the own and jax-md's neighbour rebuilds")
+    ap.add_argument("--scenes", action="store_true", help="the step's cost per fluid particle in five scenes")
     ap.add_argument("--out", default="results/benchmark")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
+    if a.scenes:
+        os.makedirs(a.out, exist_ok=True)
+        return scene_costs(a.warm, a.steps, a.out)
     if a.neighbours:
         jacobi = {"ppe": {"preconditioner": "jacobi"}}
         cases = [(f"dam break 2-D dx {dx * 1e3:g} mm", jisph.scenes.lobovsky_dam_break(dim=2, dx=dx, water_height=0.3), {})
