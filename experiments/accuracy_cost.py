@@ -1,11 +1,11 @@
 """What accuracy costs in time: one-at-a-time sweeps of the solver's choices, on two water cases and
 three with an exact or reference solution.
 
-    python experiments/accuracy_cost.py           # quick: coarse baselines, ~25 min on 2 cores
+    python experiments/accuracy_cost.py           # quick: coarse baselines, all five cases
     python experiments/accuracy_cost.py --full    # dx 10 mm tank, dx 5 mm dam break to t* = 7 (hours)
     python experiments/accuracy_cost.py --cases hydrostatic --out results/ac_tank
-    python experiments/accuracy_cost.py --cases taylor_green poiseuille --out results/ac_exact   # 6 min
-    python experiments/accuracy_cost.py --full --cases cavity --out results/ac_cavity           # 40 min
+    python experiments/accuracy_cost.py --cases taylor_green poiseuille --out results/ac_exact   # 6 min, 2 cores
+    python experiments/accuracy_cost.py --full --cases cavity --out results/ac_cavity           # 25 min
 
 Cases: (a) the 2-D still tank (experiments/hydrostatic.py: error = |bottom pressure / rho g H - 1|,
 mean over the last 0.2 s; the pressure RMS error over all particles is listed too); (b) the 2-D

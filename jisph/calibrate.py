@@ -211,6 +211,78 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
     return out
 
 
+@dataclass
+class Landscape:
+    """A loss along one parameter: per value the loss, the reverse-mode derivative, and the slope of
+    the landscape itself by central differences of neighbouring losses (one-sided at the ends, both
+    second order), with
+    their relative difference |grad - slope| / |slope|. Where that is small the gradient describes the
+    loss a fit will see; where it is not, the loss is rougher than the spacing of ``values`` resolves
+    or the derivative is not the loss's (a fit on it is a guided random search)."""
+
+    name: str
+    values: np.ndarray
+    loss: np.ndarray
+    grad: np.ndarray
+    slope: np.ndarray
+    overflow: np.ndarray  # the neighbour list overflowed in that run (its loss is not the scene's)
+    wall_time: float = 0.0
+
+    @property
+    def rel_diff(self) -> np.ndarray:
+        return np.abs(self.grad - self.slope) / np.maximum(np.abs(self.slope), 1e-300)
+
+    def agrees(self, tol: float = 0.2) -> np.ndarray:
+        """Per value: the gradient within ``tol`` of the landscape's slope (and the run did not overflow)."""
+        return (self.rel_diff <= tol) & ~self.overflow
+
+    def table(self, tol: float = 0.2) -> str:
+        ok = self.agrees(tol)
+        rows = [f"| {self.name} | loss | reverse-mode d/d{self.name} | landscape slope | relative difference | within {tol:g} |",
+                "|---|---|---|---|---|---|"]
+        rows += [f"| {v:.6g} | {lo:.6g} | {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
+                 for v, lo, g, sl, d, k in zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok)]
+        return "\n".join(rows)
+
+
+def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True) -> Landscape:
+    """``f(theta) -> (loss, overflow)`` (JAX-traceable, theta a scalar) at each of ``values``
+    (ascending, at least 3): loss and reverse-mode derivative in one batched call (``jax.vmap``;
+    ``batch=False``: one value at a time, for memory), and the landscape's own slope from the losses."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 1 or len(v) < 3 or not np.all(np.diff(v) > 0):
+        raise ValueError(f"landscape: values must be at least 3 ascending numbers, got {np.round(v, 6).tolist()}")
+    vg = jax.value_and_grad(f, has_aux=True)
+    t0 = time.perf_counter()
+    x = jnp.asarray(v, dtype=jnp.result_type(float))
+    if batch:
+        (loss, over), grad = jax.jit(jax.vmap(vg))(x)
+    else:
+        one = jax.jit(vg)
+        out = [one(xi) for xi in x]
+        loss, over, grad = (jnp.stack([o[0][0] for o in out]), jnp.stack([o[0][1] for o in out]),
+                            jnp.stack([o[1] for o in out]))
+    loss, grad = np.asarray(loss, float), np.asarray(grad, float)
+    over = np.asarray(over).reshape(len(v), -1).any(axis=1)
+    slope = np.gradient(loss, v, edge_order=2)  # central inside, one-sided at the ends; second order, uneven spacing allowed
+    return Landscape(name, v, loss, grad, slope, over, time.perf_counter() - t0)
+
+
+def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps: int, chunk: int | None = None,
+              state=None, extra_capacity: int = 16, batch: bool = True) -> Landscape:
+    """The loss of ``loss(diagnostics)`` over a rollout of ``n_steps`` along the parameter ``name`` (a
+    path into Params, as ``calibrate``'s ``fit``) at ``values``, the others as in ``params``: look at
+    it before trusting a fit on that parameter (``Landscape.agrees``)."""
+    state = solver.reallocate(state if state is not None else solver.init(params), params, extra_capacity=extra_capacity)
+    dtype = jnp.asarray(get_param(params, name)).dtype
+
+    def f(theta):
+        _, diag = rollout(solver.step, state, set_param(params, name, theta.astype(dtype)), n_steps, chunk)
+        return loss(diag), jnp.any(diag.overflow)
+
+    return landscape_of(f, values, name, batch)
+
+
 # ------------------------------------------------------------------------------------ data and scene files
 
 def scales(scene) -> tuple[float, float]:

@@ -208,8 +208,8 @@ def marker_linear(mk: Markers, table: WallTable, row_values, dx, ridge=1e-2, slo
     v = table.at_rows(row_values)  # (R, dim)
     dry = jnp.where(mk.dry, 1.0, 0.0)
     # the normal equations [[S, s^T], [s, M]] [a; b] = [r; R] by their Schur complement
-    # C = M - s s^T / S, a dim x dim solve in closed form: a batched LU of the (1 + dim) system cost
-    # 49 of the 3-D dam break's 219 ms per step (dx 20 mm, 30k wall particles)
+    # C = M - s s^T / S, a dim x dim inverse in closed form: the batched LU of the (1 + dim) system it
+    # replaces cost the dam break's step 12-17 % (2-D, dx 5 mm) and 6-11 % (3-D, dx 20 mm)
     S = mk.completeness + dry  # = sum of the weights (+1 where dry: a regular system)
     s_ = table.to_walls(w[..., None] * d)  # (n_wall, dim)
     M = table.to_walls(w[..., None, None] * d[..., :, None] * d[..., None, :])

@@ -115,3 +115,41 @@ def test_a_loss_blind_to_the_parameters_warns_at_the_start():
     blind = lambda diag: jnp.mean(diag.sensors[:5, 0] * 0.0 + 1.0)  # noqa: E731 (no dependence on the run)
     with pytest.warns(jisph.validate.JisphWarning, match="gradient is exactly 0"):
         calibrate(solver, params(1.2, 1.0), blind, {"h_over_dx": (1.0, 1.6)}, 20, optax.adam(0.1), 1)
+
+
+def test_the_landscape_gradient_agrees_with_its_slope_on_a_smooth_model():
+    """jisph.calibrate.landscape on the stand-in model: the loss along h_over_dx at 12 values in one
+    batched call, its reverse-mode derivative against the exact one of the toy's closed form, and the
+    landscape's central-difference slope within 5 % of it wherever the slope is not near a zero."""
+    from jisph.calibrate import landscape
+
+    solver, truth = toy_solver(), params(1.4, 1.2)
+    loss = target_loss(solver, truth, 20)
+    values = np.linspace(1.0, 1.8, 12)
+    land = landscape(solver, params(1.3, 1.2), loss, "h_over_dx", values, 20)
+    assert land.loss.shape == land.grad.shape == (12,) and not land.overflow.any()
+    # the toy's x_n is linear in a = h_over_dx: the loss is a parabola with its minimum at the truth
+    q = np.polyfit(values, land.loss, 2)
+    np.testing.assert_allclose(land.grad, np.polyval(np.polyder(q), values), rtol=1e-4, atol=1e-9)
+    away = np.abs(values - 1.4) > 0.15
+    assert land.agrees(0.05)[away].all()
+    one_by_one = landscape(solver, params(1.3, 1.2), loss, "h_over_dx", values, 20, batch=False)
+    np.testing.assert_allclose(one_by_one.grad, land.grad, rtol=1e-6)
+    assert "| h_over_dx |" in land.table()
+
+
+def test_the_landscape_flags_a_gradient_the_loss_does_not_follow():
+    """A loss with a fine ripple (1e-3 sin(2000 theta) on a parabola) has a derivative dominated by the
+    ripple, which the landscape at a spacing of 0.07 does not see: most points disagree."""
+    from jisph.calibrate import landscape_of
+
+    f = lambda th: (th**2 + 1e-3 * jnp.sin(2000.0 * th), jnp.zeros((), bool))  # noqa: E731
+    land = landscape_of(f, np.linspace(0.5, 1.5, 15), "theta")
+    assert np.mean(land.agrees(0.2)) < 0.5
+    smooth = landscape_of(lambda th: (th**2, jnp.zeros((), bool)), np.linspace(0.5, 1.5, 15))
+    assert smooth.agrees(0.2).all()
+    v = np.linspace(0.5, 1.5, 15)
+    over = landscape_of(lambda th: (th**2, th > 1.2), v)
+    np.testing.assert_array_equal(over.agrees(0.2), v <= 1.2)  # an overflowed run never counts
+    with pytest.raises(ValueError, match="at least 3 ascending"):
+        landscape_of(f, [1.0, 0.5, 2.0])
