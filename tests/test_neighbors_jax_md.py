@@ -68,3 +68,28 @@ def test_the_same_pairs_in_periodic_boxes(case):
     side = scene.domain[1][0] - scene.domain[0][0]
     assert any(abs(pts[i, 0] - pts[j, 0]) > 0.5 * side for i, r in enumerate(ra) for j in r)  # across the x faces
     assert _wall_table(a, scene.n_fluid, n_pts) == _wall_table(b, scene.n_fluid, n_pts)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_own_space_agrees_with_jax_md_periodic(dim):
+    """jisph.space (the minimum image d - side round(d / side), exact for pairs inside the box) against
+    jax_md.space.periodic, which the design names: the same displacements to the box's round-off
+    (jax-md wraps with a mod at the box's scale) and the same wrapped positions, random points in and
+    around a fully periodic box with its corner at the origin (jax-md's convention)."""
+    from jax_md import space as jspace
+
+    from jisph.space import make_space
+
+    side = np.array([0.7, 1.3, 0.9][:dim])
+    own = make_space((np.zeros(dim), side), (True,) * dim)
+    disp, shift = jspace.periodic(jnp.asarray(side))
+    rng = np.random.default_rng(3)
+    a = jnp.asarray(rng.uniform(0, 1, (200, dim)) * side)
+    b = jnp.asarray(rng.uniform(0, 1, (200, dim)) * side)
+    d_own = own.displacement(a, b)
+    d_md = jnp.stack([disp(ai, bi) for ai, bi in zip(a[:50], b[:50])])
+    np.testing.assert_allclose(np.asarray(d_own[:50]), np.asarray(d_md), atol=4 * float(np.finfo(np.float32).eps) * side.max())
+    assert float(jnp.max(jnp.abs(d_own / side))) <= 0.5 + 1e-6
+    step = jnp.asarray(rng.uniform(-0.6, 0.6, (200, dim)) * side)
+    np.testing.assert_allclose(np.asarray(own.wrap(a + step)), np.asarray(shift(a, step)),
+                               atol=4 * float(np.finfo(np.float32).eps) * side.max())
