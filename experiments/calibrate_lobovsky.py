@@ -3,6 +3,7 @@ experiment's sensor 2 (run 5), and report every sensor before and after.
 
     python experiments/calibrate_lobovsky.py                       # dx = 20 mm, to t* = 3.4, 8 adam steps
     python experiments/calibrate_lobovsky.py --fit-sensors sensor2 sensor4 --loss shift
+    python experiments/calibrate_lobovsky.py --dx 0.01 --t-end 3.2 --fit-sensors sensor2 sensor4 --landscape 8 --landscape-only
 
 The fit minimises one of jisph.losses (default ``impact``: centroid time and impulse of the first
 impact, windows t* in [2.2, 3.4]; run-to-run scatter of the peaks makes a point-wise loss against one
@@ -10,6 +11,12 @@ run mostly a measure of that scatter). For every sensor with data (2 and 4) the 
 t*, first peak p* and impulse (as experiments/lobovsky.py) are printed before and after, with their
 errors, sensors not used in the fit included. Writes results/calibrate_lobovsky/{history.csv,
 summary.json, before_after.png}.
+
+``--landscape K`` first (before any fit) runs the loss along h/dx, marker_scale and the relaxation time
+(K values each across their bounds, the others at their defaults, one batched call per parameter,
+``jisph.calibrate.landscape``) and prints and plots, per value, the loss, its reverse-mode
+derivative and the landscape's own central-difference slope: where they disagree, the gradient does
+not describe the loss and a fit on it is not to be trusted (landscape.md, landscape.png).
 """
 from __future__ import annotations
 
@@ -27,7 +34,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from jisph.calibrate import calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
+from jisph.calibrate import (calibrate, checkpoint_chunk, landscape, load_sensor_data, sensor_loss, sensor_series,  # noqa: E402
+                             set_param)
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
 from lobovsky import THRESHOLD, WINDOW  # noqa: E402
@@ -37,6 +45,42 @@ IMPACT_WINDOW = (2.2, 3.4)  # t*: the first impact at sensors 2 and 4 (experimen
 
 def features(t_star, p_star):
     return traces.first_impact(t_star, p_star, THRESHOLD, WINDOW)
+
+
+def landscapes(solver, params, loss, n, bounds, k, out):
+    """The loss, its gradient and the landscape's slope along each parameter (see the docstring)."""
+    lines = []
+    for name, (lo, hi) in bounds.items():
+        t0 = time.perf_counter()
+        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n, chunk=checkpoint_chunk(n))
+        wall = time.perf_counter() - t0
+        ok = land.agrees(0.2)
+        lines += [f"{name}: {k} values, {wall:.0f} s (one batched call, compilation included); gradient within 20 % "
+                  f"of the landscape's slope at {int(ok.sum())} of {k}", "", land.table(0.2), ""]
+        print("\n".join(lines[-4:]), flush=True)
+        plot_landscape(land, os.path.join(out, f"landscape_{name}.png"))
+    with open(os.path.join(out, "landscape.md"), "w") as f:
+        f.write("\n".join(lines))
+
+
+def plot_landscape(land, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+    ax[0].plot(land.values, land.loss, "o-")
+    ax[0].set_xlabel(land.name)
+    ax[0].set_ylabel("loss")
+    ax[1].plot(land.values, land.slope, "o-", label="landscape slope (central differences)")
+    ax[1].plot(land.values, land.grad, "s", label="reverse-mode gradient")
+    ax[1].set_xlabel(land.name)
+    ax[1].set_ylabel(f"d loss / d {land.name}")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main():
@@ -49,6 +93,9 @@ def main():
     ap.add_argument("--lr", type=float, default=0.08, help="adam, on parameters normalised to their bounds")
     ap.add_argument("--h-bounds", type=float, nargs=2, default=(1.1, 1.6))
     ap.add_argument("--marker-bounds", type=float, nargs=2, default=(0.5, 1.5))
+    ap.add_argument("--landscape", type=int, default=0, metavar="K", help="K values per parameter, before the fit")
+    ap.add_argument("--landscape-only", action="store_true", help="stop after the landscape")
+    ap.add_argument("--tau-bounds", type=float, nargs=2, default=(0.005, 0.05), help="relaxation time (s), landscape only")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/calibrate_lobovsky")
     a = ap.parse_args()
@@ -67,6 +114,10 @@ def main():
     opts = dict(windows={k: [IMPACT_WINDOW] for k in fit_data}) if a.loss == "impact" else dict(width=0.05, t_range=(2.0, a.t_end))
     loss = sensor_loss(solver, fit_data, n, a.loss, **opts)
     fit = {"h_over_dx": tuple(a.h_bounds), "marker_scale": tuple(a.marker_bounds)}
+    if a.landscape:
+        landscapes(solver, params, loss, n, {**fit, "relaxation_time": tuple(a.tau_bounds)}, a.landscape, a.out)
+        if a.landscape_only:
+            return
     print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"{n} steps to t* {a.t_end}; fitting {list(fit)} to {a.fit_sensors} ({a.loss} loss), adam lr {a.lr}", flush=True)
     t0 = time.perf_counter()
