@@ -35,10 +35,10 @@ Taylor-Green box (n = 100, 3-D n = 24). Writes results/benchmark/neighbours.md.
 ``--scenes``: the step's cost per fluid particle in scenes that differ in what moves and how much
 wall they carry, on the same machine in one run: the 2-D dam break at dx 5 mm (gate), the seed
 paper's 3-D H = 600 mm dam break at dx 20 mm with its gate and without, and the bunny at dx 20 mm
-with its gates and at rest (scenes/bunny_3d.toml, ``at_rest``). Each after ``--warm`` steps, one
-chunk of ``--steps`` timed, the scenes in turn three times, best of 3; prints ms per step and us per fluid particle-step, and the
-ratios gated / ungated, at rest / gated (per fluid particle) and 3-D / 2-D. Writes
-results/benchmark/scenes.md.
+with its gates and at rest (scenes/bunny_3d.toml, ``at_rest``), each with its scene's defaults. Each
+after ``--warm`` steps, one chunk of ``--steps`` timed, the scenes in turn three times, best of 3;
+prints ms per step and us per fluid particle-step, and the ratios gated / ungated, at rest / gated
+(per fluid particle) and 3-D / 2-D. Writes results/benchmark/scenes.md.
 """
 from __future__ import annotations
 
@@ -254,7 +254,6 @@ def main(argv=None):
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     if a.scenes:
-        os.makedirs(a.out, exist_ok=True)
         return scene_costs(a.warm, a.steps, a.out)
     if a.neighbours:
         jacobi = {"ppe": {"preconditioner": "jacobi"}}

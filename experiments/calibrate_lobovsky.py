@@ -47,15 +47,16 @@ def features(t_star, p_star):
     return traces.first_impact(t_star, p_star, THRESHOLD, WINDOW)
 
 
-def landscapes(solver, params, loss, n, bounds, k, out):
+def landscapes(solver, params, loss, n, bounds, k, out, batch=True):
     """The loss, its gradient and the landscape's slope along each parameter (see the docstring)."""
     lines = []
     for name, (lo, hi) in bounds.items():
         t0 = time.perf_counter()
-        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n, chunk=checkpoint_chunk(n))
+        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n, chunk=checkpoint_chunk(n), batch=batch)
         wall = time.perf_counter() - t0
         ok = land.agrees(0.2)
-        lines += [f"{name}: {k} values, {wall:.0f} s (one batched call, compilation included); gradient within 20 % "
+        lines += [f"{name}: {k} values, {wall:.0f} s ({'one batched call' if batch else 'one at a time'}, compilation "
+                  f"included); gradient within 20 % "
                   f"of the landscape's slope at {int(ok.sum())} of {k}", "", land.table(0.2), ""]
         print("\n".join(lines[-4:]), flush=True)
         plot_landscape(land, os.path.join(out, f"landscape_{name}.png"))
@@ -95,6 +96,7 @@ def main():
     ap.add_argument("--marker-bounds", type=float, nargs=2, default=(0.5, 1.5))
     ap.add_argument("--landscape", type=int, default=0, metavar="K", help="K values per parameter, before the fit")
     ap.add_argument("--landscape-only", action="store_true", help="stop after the landscape")
+    ap.add_argument("--landscape-serial", action="store_true", help="one value at a time (memory), not one batched call")
     ap.add_argument("--tau-bounds", type=float, nargs=2, default=(0.005, 0.05), help="relaxation time (s), landscape only")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/calibrate_lobovsky")
@@ -115,7 +117,8 @@ def main():
     loss = sensor_loss(solver, fit_data, n, a.loss, **opts)
     fit = {"h_over_dx": tuple(a.h_bounds), "marker_scale": tuple(a.marker_bounds)}
     if a.landscape:
-        landscapes(solver, params, loss, n, {**fit, "relaxation_time": tuple(a.tau_bounds)}, a.landscape, a.out)
+        landscapes(solver, params, loss, n, {**fit, "relaxation_time": tuple(a.tau_bounds)}, a.landscape, a.out,
+                   batch=not a.landscape_serial)
         if a.landscape_only:
             return
     print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
