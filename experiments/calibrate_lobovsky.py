@@ -96,6 +96,8 @@ def main():
     ap.add_argument("--marker-bounds", type=float, nargs=2, default=(0.5, 1.5))
     ap.add_argument("--landscape", type=int, default=0, metavar="K", help="K values per parameter, before the fit")
     ap.add_argument("--landscape-only", action="store_true", help="stop after the landscape")
+    ap.add_argument("--landscape-params", nargs="+", default=["h_over_dx", "marker_scale", "relaxation_time"],
+                    choices=["h_over_dx", "marker_scale", "relaxation_time"], help="the parameters to run it along")
     ap.add_argument("--landscape-serial", action="store_true", help="one value at a time (memory), not one batched call")
     ap.add_argument("--tau-bounds", type=float, nargs=2, default=(0.005, 0.05), help="relaxation time (s), landscape only")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
@@ -117,7 +119,8 @@ def main():
     loss = sensor_loss(solver, fit_data, n, a.loss, **opts)
     fit = {"h_over_dx": tuple(a.h_bounds), "marker_scale": tuple(a.marker_bounds)}
     if a.landscape:
-        landscapes(solver, params, loss, n, {**fit, "relaxation_time": tuple(a.tau_bounds)}, a.landscape, a.out,
+        along = {**fit, "relaxation_time": tuple(a.tau_bounds)}
+        landscapes(solver, params, loss, n, {k: along[k] for k in a.landscape_params}, a.landscape, a.out,
                    batch=not a.landscape_serial)
         if a.landscape_only:
             return
