@@ -214,11 +214,10 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
 @dataclass
 class Landscape:
     """A loss along one parameter: per value the loss, the reverse-mode derivative, and the slope of
-    the landscape itself by central differences of neighbouring losses (one-sided at the ends, both
-    second order), with
-    their relative difference |grad - slope| / |slope|. Where that is small the gradient describes the
-    loss a fit will see; where it is not, the loss is rougher than the spacing of ``values`` resolves
-    or the derivative is not the loss's (a fit on it is a guided random search)."""
+    the landscape itself by central differences of neighbouring losses (one-sided at the ends; both
+    second order), with their relative difference |grad - slope| / |slope|. Where that is small the
+    gradient describes the loss a fit will see; where it is not, the loss is rougher than the spacing
+    of ``values`` resolves or the derivative is not the loss's (a fit on it is a guided random search)."""
 
     name: str
     values: np.ndarray
