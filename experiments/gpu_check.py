@@ -86,7 +86,7 @@ def line(r):
         return f"| {r['case']} | {1000 * r['dx']:g} | failed: {r['error']} |"
     return (f"| {r['case']} | {1000 * r['dx']:g} | {r['n_fluid']} | {r['n_wall']} | {r['build_s']:.1f} | {r['compile_s']:.1f} "
             f"| {r['ms_per_step']:.1f} | {r['fluid_particle_steps_per_s']:.3g} | {r['cg_per_step']:.1f} "
-            f"| {r["memory_bytes"] / 2**20:.1f} ({r["memory_how"]}) | {r['bytes_per_particle']:.0f} "
+            f"| {r['memory_bytes'] / 2**20:.1f} ({r['memory_how']}) | {r['bytes_per_particle']:.0f} "
             f"| t* {r['end_tstar']:g}: {r['steps_to_end']} steps, {r['projected_s_to_end'] / 60:.1f} min |")
 
 
