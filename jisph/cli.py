@@ -3,7 +3,7 @@
     jisph run SCENE_OR_FILE [--set key=value ...] [--out DIR] [--quiet]
     jisph scenes
     jisph plot DIR [--data DATA_DIR]
-    jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--out DIR]
+    jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--landscape K] [--out DIR]
 
 ``run`` takes a scene file (see jisph.scenefile for the format) or a bare scene name, writes run.h5,
 run.xdmf (ParaView), sensors.csv and scene.toml into DIR (default runs/<name>-<timestamp>) and prints
@@ -12,7 +12,9 @@ DIR on stdout; progress goes to stderr. Exit status: 0 done, 1 the run failed (p
 
 ``calibrate`` fits parameters of a scene file to measured sensor traces (jisph.calibrate): DATA is
 SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes history.csv,
-calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png.
+calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png. With
+``--landscape K`` it first writes landscape.md: per fitted parameter, the loss at K values across its
+bounds, the reverse-mode derivative and the landscape's own slope (``jisph.calibrate.landscape``).
 """
 from __future__ import annotations
 
@@ -81,6 +83,12 @@ def _parser():
     c.add_argument("--optimizer", choices=["adam", "lbfgs"], default="adam")
     c.add_argument("--lr", type=float, default=0.05, help="adam learning rate on the normalised parameters")
     c.add_argument("--iterations", type=int, default=20)
+    c.add_argument("--landscape", type=int, default=0, metavar="K",
+                   help="before the fit: the loss at K values across each fitted parameter's bounds, its reverse-mode "
+                   "derivative against the landscape's own slope (landscape.md; see whether the gradient can be trusted)")
+    c.add_argument("--landscape-only", action="store_true", help="stop after the landscape (no fit)")
+    c.add_argument("--landscape-serial", action="store_true", help="the landscape one value at a time (memory), "
+                   "not one batched call")
     c.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/calibrate-<timestamp>)")
     c.add_argument("--quiet", action="store_true")
     return ap
@@ -120,6 +128,10 @@ def cmd_calibrate(a):
                                 ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
             if not (ok and np.isfinite(v)):
                 raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
+        if a.landscape != 0 and a.landscape < 3:  # the slope needs three losses
+            raise ValueError(f"--landscape must be 0 (none) or at least 3 values, got {a.landscape}")
+        if (a.landscape_only or a.landscape_serial) and not a.landscape:
+            raise ValueError("--landscape-only and --landscape-serial go with --landscape K")
         check_out_dir(out)
         spec = load_scene_file(a.scene, a.overrides)
         fit = _parse_fit(a.fit, spec.config.h_over_dx_max)
@@ -164,6 +176,21 @@ def cmd_calibrate(a):
     say(f"jisph calibrate: {spec.source}: {n_steps} steps (dt {solver.dt:.4g} s, checkpoint chunks of {chunk}), "
         f"fitting {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
         f"({a.loss} loss)")
+    if a.landscape:
+        lines = []
+        for name, (lo, hi) in fit.items():
+            land = cal.landscape(solver, params, loss, name, np.linspace(lo, hi, a.landscape), n_steps, chunk=chunk,
+                                 batch=not a.landscape_serial)
+            ok = land.agrees(0.2)
+            lines += [f"{name}: {a.landscape} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s; gradient within 20 % of "
+                      f"the landscape's slope at {int(ok.sum())} of {a.landscape}", "", land.table(0.2), ""]
+            say("\n".join(lines[-4:]))
+        with open(os.path.join(out, "landscape.md"), "w") as f:
+            f.write("\n".join(lines))
+        if a.landscape_only:
+            say(f"jisph calibrate: landscape written to {out}/landscape.md; no fit (--landscape-only)")
+            print(out)
+            return 0
     t0 = time.perf_counter()
 
     def progress(k, val, prm, grad):

@@ -215,13 +215,21 @@ def test_calibrate_fits_writes_history_and_a_loadable_fitted_scene_file(tmp_path
     fitted = load_scene_file(os.path.join(out, "fitted.toml"))
     k = int(np.argmin(rows["loss"]))
     np.testing.assert_allclose(fitted.params["h_over_dx"], rows["h_over_dx"][k], rtol=1e-6)
+    # the landscape before a fit: its table per fitted parameter, and no fit with --landscape-only
+    land = str(tmp_path / "land")
+    rc = main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, "--fit", "h_over_dx=1.1:1.5",
+               "--landscape", "3", "--landscape-only", "--out", land, "--quiet"])
+    assert rc == 0 and not os.path.exists(os.path.join(land, "fitted.toml"))
+    text = open(os.path.join(land, "landscape.md")).read()
+    assert "h_over_dx: 3 values in [1.1, 1.5]" in text and text.count("\n| 1.") == 3
 
 
 def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys):
     data = tmp_path / "d.csv"
     np.savetxt(data, np.c_[np.linspace(0, END, 5), np.zeros(5)], delimiter=",")
     cases = [(["--fit", "dx=0:1"], "cannot fit 'dx'"), (["--fit", "h_over_dx=1.1:1.9"], "h_over_dx_max"),
-             (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window")]
+             (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window"),
+             (["--landscape", "2"], "at least 3 values"), (["--landscape-only"], "go with --landscape K")]
     for extra, msg in cases:
         assert main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, *extra, "--quiet"]) == 2
         assert msg in capsys.readouterr().err
