@@ -174,7 +174,7 @@ def cmd_calibrate(a):
     os.makedirs(out, exist_ok=True)
     opt = optax.lbfgs() if a.optimizer == "lbfgs" else optax.adam(a.lr)
     say(f"jisph calibrate: {spec.source}: {n_steps} steps (dt {solver.dt:.4g} s, checkpoint chunks of {chunk}), "
-        f"fitting {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
+        f"{'the landscape of' if a.landscape_only else 'fitting'} {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
         f"({a.loss} loss)")
     if a.landscape:
         lines = []
@@ -185,8 +185,8 @@ def cmd_calibrate(a):
             lines += [f"{name}: {a.landscape} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s; gradient within 20 % of "
                       f"the landscape's slope at {int(ok.sum())} of {a.landscape}", "", land.table(0.2), ""]
             say("\n".join(lines[-4:]))
-        with open(os.path.join(out, "landscape.md"), "w") as f:
-            f.write("\n".join(lines))
+            with open(os.path.join(out, "landscape.md"), "w") as f:  # after each parameter: a stopped run keeps it
+                f.write("\n".join(lines))
         if a.landscape_only:
             say(f"jisph calibrate: landscape written to {out}/landscape.md; no fit (--landscape-only)")
             print(out)
