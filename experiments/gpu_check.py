@@ -7,9 +7,9 @@ the 2-D benchmark sizes, in one command (docs/gpu.md).
 For each case, in turn: the scene and solver are built (walls, packed fill), one warm-up chunk of
 ``--warm`` steps runs (it compiles), then one chunk of ``--steps`` steps is compiled and timed (best
 of ``--repeat``). One line per case reports the device, particles, build and compile seconds, ms per
-step, fluid particle-steps per second, CG iterations per step, the device memory (the backend's peak
-bytes in use where it reports them, a GPU's; otherwise XLA's analysis of the compiled chunk, marked
-"est.") and the wall time projected to the end of the case's run at that rate: t* = 3 for the 3-D
+step, fluid particle-steps per second, CG iterations per step, the memory of the compiled chunk (XLA's
+analysis for this backend), the device's peak bytes in use so far where the backend counts them (a
+GPU's; never reset, so read it on the case that ran first or largest) and the wall time projected to the end of the case's run at that rate: t* = 3 for the 3-D
 H = 600 mm case (paper Fig. 10 is t* 1.87), t* = 7 for the 2-D H = 300 mm dam break (the time step is
 fixed, so the projection is steps x time per step; the flow's own rate varies by about 1.3x along a
 run, docs/results.md, throughput). Each line is printed and appended to ``--out``/summary.md (and the
@@ -36,14 +36,17 @@ GPU_2D = (0.01, 0.005, 0.0025, 0.0015, 0.001)
 END_TSTAR = {3: 3.0, 2: 7.0}  # the projected run's end, t* = t sqrt(g / H)
 
 
-def device_memory(compiled):
-    """(bytes, how): the device's peak bytes in use where the backend keeps the count (GPUs), else
-    XLA's memory analysis of the compiled chunk (arguments + outputs + temporaries - aliased)."""
-    stats = jax.devices()[0].memory_stats() or {}
-    if "peak_bytes_in_use" in stats:
-        return int(stats["peak_bytes_in_use"]), "peak"
+def chunk_memory(compiled):
+    """XLA's memory analysis of the compiled chunk for this backend (arguments + outputs + temporaries
+    - aliased), in bytes."""
     m = compiled.memory_analysis()
-    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes), "est."
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes)
+
+
+def device_peak():
+    """The device's peak bytes in use so far in this process where the backend keeps the count (GPUs),
+    else None. It is never reset, so after the largest case it is that case's."""
+    return (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
 
 
 def run_case(dim, dx, warm, steps, repeat):
@@ -68,25 +71,26 @@ def run_case(dim, dx, warm, steps, repeat):
         _, diag = jax.block_until_ready(run(state, params))
         best = min(best, (time.perf_counter() - t0) / steps)
         cg = float(np.mean(np.asarray(diag.cg_iterations)))
-    mem, how = device_memory(compiled)
+    mem, peak = chunk_memory(compiled), device_peak()
     n_to_end = math.ceil(END_TSTAR[dim] * scene.info["time_scale"] / solver.dt)
     return dict(case=f"{dim}-D H {int(1000 * height)} mm", dim=dim, dx=dx, device=str(jax.devices()[0]),
                 n_fluid=scene.n_fluid, n_wall=len(solver.walls.x), dt=solver.dt, build_s=build_s, warm_s=warm_s,
                 compile_s=compile_s, ms_per_step=1e3 * best, fluid_particle_steps_per_s=scene.n_fluid / best,
-                cg_per_step=cg, memory_bytes=mem, memory_how=how, bytes_per_particle=mem / (scene.n_fluid + len(solver.walls.x)),
+                cg_per_step=cg, memory_bytes=mem, device_peak_bytes=peak, bytes_per_particle=mem / (scene.n_fluid + len(solver.walls.x)),
                 end_tstar=END_TSTAR[dim], steps_to_end=n_to_end, projected_s_to_end=n_to_end * best)
 
 
 HEAD = ("| case | dx (mm) | fluid | wall | build s | compile s | ms / step | fluid particle-steps / s | CG it / step "
-        "| memory (MiB) | bytes / particle | projected run |")
+        "| chunk memory (MiB) | device peak so far (MiB) | bytes / particle | projected run |")
 
 
 def line(r):
     if "error" in r:
         return f"| {r['case']} | {1000 * r['dx']:g} | failed: {r['error']} |"
+    peak = "-" if r["device_peak_bytes"] is None else f"{r['device_peak_bytes'] / 2**20:.1f}"
     return (f"| {r['case']} | {1000 * r['dx']:g} | {r['n_fluid']} | {r['n_wall']} | {r['build_s']:.1f} | {r['compile_s']:.1f} "
             f"| {r['ms_per_step']:.1f} | {r['fluid_particle_steps_per_s']:.3g} | {r['cg_per_step']:.1f} "
-            f"| {r['memory_bytes'] / 2**20:.1f} ({r['memory_how']}) | {r['bytes_per_particle']:.0f} "
+            f"| {r['memory_bytes'] / 2**20:.1f} | {peak} | {r['bytes_per_particle']:.0f} "
             f"| t* {r['end_tstar']:g}: {r['steps_to_end']} steps, {r['projected_s_to_end'] / 60:.1f} min |")
 
 
@@ -106,7 +110,7 @@ def main(argv=None):
     head = f"jax {jax.__version__}, devices {jax.devices()}, float32"
     print(head + "\n" + HEAD, flush=True)
     with open(md, "w") as f:
-        f.write(head + "\n\n" + HEAD + "\n" + "|---" * 12 + "|\n")
+        f.write(head + "\n\n" + HEAD + "\n" + "|---" * 13 + "|\n")
     rows = []
     for dim, dxs in ((3, a.dx3), (2, a.dx2)):
         for dx in dxs:

@@ -21,7 +21,7 @@ def _check_row(r, dim, dx):
     assert r["dim"] == dim and r["dx"] == dx and "error" not in r
     assert r["n_fluid"] > 0 and r["n_wall"] > 0
     assert r["ms_per_step"] > 0 and r["cg_per_step"] >= 1
-    assert r["memory_bytes"] > 0 and r["memory_how"] in ("peak", "est.")
+    assert r["memory_bytes"] > 0 and (r["device_peak_bytes"] is None or r["device_peak_bytes"] > 0)
     # the projection: the steps to the case's end at the scene's fixed dt, times the step's cost
     assert r["projected_s_to_end"] == pytest.approx(r["steps_to_end"] * r["ms_per_step"] / 1e3)
 
