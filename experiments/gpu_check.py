@@ -6,15 +6,17 @@ the 2-D benchmark sizes, in one command (docs/gpu.md).
 
 For each case, in turn: the scene and solver are built (walls, packed fill), one warm-up chunk of
 ``--warm`` steps runs (it compiles), then one chunk of ``--steps`` steps is compiled and timed (best
-of ``--repeat``). One line per case reports the device, particles, build and compile seconds, ms per
-step, fluid particle-steps per second, CG iterations per step, the memory of the compiled chunk (XLA's
-analysis for this backend), the device's peak bytes in use so far where the backend counts them (a
-GPU's; never reset, so read it on the case that ran first or largest) and the wall time projected to the end of the case's run at that rate: t* = 3 for the 3-D
-H = 600 mm case (paper Fig. 10 is t* 1.87), t* = 7 for the 2-D H = 300 mm dam break (the time step is
-fixed, so the projection is steps x time per step; the flow's own rate varies by about 1.3x along a
-run, docs/results.md, throughput). Each line is printed and appended to ``--out``/summary.md (and the
-rows to summary.json) as soon as its case finishes, so a run stopped by a time limit keeps what it
-measured. A case that fails (out of memory, say) is reported on its line and the next one runs.
+of ``--repeat``). The first line names jax and the devices; then one line per case: particles, build
+and compile seconds, ms per step, fluid particle-steps per second, CG iterations per step, the memory
+of the compiled chunk (XLA's analysis for this backend), the device's peak bytes in use so far where
+the backend counts them (a GPU's; never reset, so read it on the case that ran first or largest) and
+the wall time projected to the end of the case's run at that rate: t* = 3 for the 3-D H = 600 mm case
+(paper Fig. 10 is t* 1.87), t* = 7 for the 2-D H = 300 mm dam break. The time step is fixed, so the
+projection is steps x time per step measured on the first steps after the gate starts to lift; later
+steps differ in their rebuilds and CG iterations. Each line is printed and appended to
+``--out``/summary.md (and the rows to summary.json) as soon as its case finishes, so a run stopped by a
+time limit keeps what it measured. A case that fails (out of memory, say) is reported on its line and
+the next one runs.
 """
 from __future__ import annotations
 
