@@ -46,6 +46,22 @@ _run_dir("JISPH_CACHE", "jisph-tests-cache-")
 
 
 @pytest.fixture(scope="session")
+def experiment():
+    """``experiment(name)``: the module experiments/<name>.py, loaded from its file (the scripts are
+    not a package)."""
+    import importlib.util
+
+    def load(name):
+        path = os.path.join(os.path.dirname(__file__), "..", "experiments", f"{name}.py")
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load
+
+
+@pytest.fixture(scope="session")
 def shared_data():
     if not os.path.isdir(SHARED):
         pytest.skip("../shared/data not present")

@@ -1,19 +1,11 @@
 """experiments/accuracy_cost.py's bookkeeping for the exact-solution cases: the fitted order, the
 sweep's points, and a written sweep read back for --replot."""
-import importlib.util
-import os
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def ac():
-    spec = importlib.util.spec_from_file_location("accuracy_cost", os.path.join(ROOT, "experiments", "accuracy_cost.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def ac(experiment):
+    return experiment("accuracy_cost")
 
 
 def test_fitted_order_of_a_power_law(ac):

@@ -1,20 +1,13 @@
 """experiments/gpu_check.py, the GPU check, on the CPU at a tiny size: every line written as its case
 finishes, a failing case reported on its line without losing the others."""
-import importlib.util
 import json
-import os
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 @pytest.fixture(scope="module")
-def gpu_check():
-    spec = importlib.util.spec_from_file_location("gpu_check", os.path.join(ROOT, "experiments", "gpu_check.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def gpu_check(experiment):
+    return experiment("gpu_check")
 
 
 def _check_row(r, dim, dx):
