@@ -34,8 +34,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from jisph.calibrate import (calibrate, checkpoint_chunk, landscape, load_sensor_data, sensor_loss, sensor_series,  # noqa: E402
-                             set_param)
+from jisph.calibrate import calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
+from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
 from lobovsky import THRESHOLD, WINDOW  # noqa: E402
@@ -49,19 +49,12 @@ def features(t_star, p_star):
 
 def landscapes(solver, params, loss, n, bounds, k, out, batch=True):
     """The loss, its gradient and the landscape's slope along each parameter (see the docstring)."""
-    lines = []
-    for name, (lo, hi) in bounds.items():
-        t0 = time.perf_counter()
-        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n, chunk=checkpoint_chunk(n), batch=batch)
-        wall = time.perf_counter() - t0
-        ok = land.agrees(0.2)
-        lines += [f"{name}: {k} values, {wall:.0f} s ({'one batched call' if batch else 'one at a time'}, compilation "
-                  f"included); gradient within 20 % "
-                  f"of the landscape's slope at {int(ok.sum())} of {k}", "", land.table(0.2), ""]
-        print("\n".join(lines[-4:]), flush=True)
-        plot_landscape(land, os.path.join(out, f"landscape_{name}.png"))
-    with open(os.path.join(out, "landscape.md"), "w") as f:
-        f.write("\n".join(lines))
+    def report(text, land):
+        print(text, flush=True)
+        plot_landscape(land, os.path.join(out, f"landscape_{land.name}.png"))
+
+    calibration_landscapes(solver, params, loss, bounds, k, n, chunk=checkpoint_chunk(n), batch=batch,
+                           path=os.path.join(out, "landscape.md"), report=report)
 
 
 def plot_landscape(land, path):

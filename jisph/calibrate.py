@@ -282,6 +282,27 @@ def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps
     return landscape_of(f, values, name, batch)
 
 
+def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_steps: int, chunk: int | None = None,
+               batch: bool = True, path: str | None = None, report: Callable | None = None, tol: float = 0.2) -> list:
+    """``landscape`` along each parameter of ``bounds`` ({name: (lo, hi)}) at ``k`` values across its
+    bounds, in turn. After each parameter its summary line and ``Landscape.table`` go to ``report(text,
+    land)`` (if given) and all so far to the markdown file ``path`` (if given), so a stopped run keeps
+    the parameters it finished. Returns the Landscapes."""
+    out, lines = [], []
+    for name, (lo, hi) in bounds.items():
+        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n_steps, chunk=chunk, batch=batch)
+        lines += [f"{name}: {k} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s ({'one batched call' if batch else 'one at a time'}, "
+                  f"compilation included); gradient within {100 * tol:g} % of the landscape's slope at "
+                  f"{int(land.agrees(tol).sum())} of {k}", "", land.table(tol), ""]
+        if report is not None:
+            report("\n".join(lines[-4:]), land)
+        if path is not None:
+            with open(path, "w") as f:
+                f.write("\n".join(lines))
+        out.append(land)
+    return out
+
+
 # ------------------------------------------------------------------------------------ data and scene files
 
 def scales(scene) -> tuple[float, float]:

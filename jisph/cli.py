@@ -177,16 +177,8 @@ def cmd_calibrate(a):
         f"{'the landscape of' if a.landscape_only else 'fitting'} {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
         f"({a.loss} loss)")
     if a.landscape:
-        lines = []
-        for name, (lo, hi) in fit.items():
-            land = cal.landscape(solver, params, loss, name, np.linspace(lo, hi, a.landscape), n_steps, chunk=chunk,
-                                 batch=not a.landscape_serial)
-            ok = land.agrees(0.2)
-            lines += [f"{name}: {a.landscape} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s; gradient within 20 % of "
-                      f"the landscape's slope at {int(ok.sum())} of {a.landscape}", "", land.table(0.2), ""]
-            say("\n".join(lines[-4:]))
-            with open(os.path.join(out, "landscape.md"), "w") as f:  # after each parameter: a stopped run keeps it
-                f.write("\n".join(lines))
+        cal.landscapes(solver, params, loss, fit, a.landscape, n_steps, chunk=chunk, batch=not a.landscape_serial,
+                       path=os.path.join(out, "landscape.md"), report=lambda text, land: say(text))
         if a.landscape_only:
             say(f"jisph calibrate: landscape written to {out}/landscape.md; no fit (--landscape-only)")
             print(out)
