@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from jisph.calibrate import calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
+from jisph.calibrate import Gradient, calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
 from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
@@ -47,14 +47,14 @@ def features(t_star, p_star):
     return traces.first_impact(t_star, p_star, THRESHOLD, WINDOW)
 
 
-def landscapes(solver, params, loss, n, bounds, k, out, batch=True):
+def landscapes(solver, params, loss, n, bounds, k, out, batch=True, gradient=None):
     """The loss, its gradient and the landscape's slope along each parameter (see the docstring)."""
     def report(text, land):
         print(text, flush=True)
         plot_landscape(land, os.path.join(out, f"landscape_{land.name}.png"))
 
-    calibration_landscapes(solver, params, loss, bounds, k, n, chunk=checkpoint_chunk(n), batch=batch,
-                           path=os.path.join(out, "landscape.md"), report=report)
+    calibration_landscapes(solver, params, loss, bounds, k, n, chunk=checkpoint_chunk(n, within=gradient.window),
+                           batch=batch, path=os.path.join(out, "landscape.md"), report=report, gradient=gradient)
 
 
 def plot_landscape(land, path):
@@ -93,6 +93,11 @@ def main():
                     choices=["h_over_dx", "marker_scale", "relaxation_time"], help="the parameters to run it along")
     ap.add_argument("--landscape-serial", action="store_true", help="one value at a time (memory), not one batched call")
     ap.add_argument("--tau-bounds", type=float, nargs=2, default=(0.005, 0.05), help="relaxation time (s), landscape only")
+    ap.add_argument("--ensemble", type=int, default=1, metavar="K",
+                    help="loss and derivative as the mean over K starts, K - 1 jittered by up to --jitter dx (jisph.calibrate.Gradient)")
+    ap.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest initial move (spacings)")
+    ap.add_argument("--backprop-window", type=float, default=None, metavar="T",
+                    help="truncated backpropagation over windows of T (t*); the run is lengthened to whole windows")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/calibrate_lobovsky")
     a = ap.parse_args()
@@ -103,6 +108,10 @@ def main():
     solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=a.h_bounds[1]), params)
     T, P = scene.info["time_scale"], scene.info["pressure_scale"]
     n = int(math.ceil(a.t_end * T / solver.dt))
+    window = None if a.backprop_window is None else max(1, round(a.backprop_window * T / solver.dt))
+    if window:
+        n = window * math.ceil(n / window)
+    gradient = Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
     data = load_sensor_data([a.data or default_data_dir()], scene)
     unknown = [s for s in a.fit_sensors if s not in data]
     if unknown:
@@ -114,13 +123,14 @@ def main():
     if a.landscape:
         along = {**fit, "relaxation_time": tuple(a.tau_bounds)}
         landscapes(solver, params, loss, n, {k: along[k] for k in a.landscape_params}, a.landscape, a.out,
-                   batch=not a.landscape_serial)
+                   batch=not a.landscape_serial, gradient=gradient)
         if a.landscape_only:
             return
     print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"{n} steps to t* {a.t_end}; fitting {list(fit)} to {a.fit_sensors} ({a.loss} loss), adam lr {a.lr}", flush=True)
     t0 = time.perf_counter()
-    res = calibrate(solver, params, loss, fit, n, optax.adam(a.lr), a.iterations, chunk=checkpoint_chunk(n),
+    res = calibrate(solver, params, loss, fit, n, optax.adam(a.lr), a.iterations, chunk=checkpoint_chunk(n, within=window),
+                    gradient=gradient,
                     progress=lambda k, l, p, g: print(f"  {k:3d} loss {l:.4g}  " + "  ".join(
                         f"{n_} {v:.4f} (grad {g[n_]:+.3g})" for n_, v in p.items()) + f"  [{time.perf_counter() - t0:.0f} s]",
                         flush=True))

@@ -6,7 +6,9 @@
 inside its bounds. The optimiser works on the normalised coordinates z = (theta - lo) / (hi - lo) in
 [0, 1] (so one learning rate suits parameters of any unit) and z is clipped into [0, 1] after each
 update. Every iteration is one forward run and its reverse-mode gradient (``jisph.rollout``, the
-pressure solves differentiated implicitly, memory bounded by ``chunk``).
+pressure solves differentiated implicitly, memory bounded by ``chunk``). ``Gradient`` says how the
+derivative is taken where the plain one does not describe the loss (through an impact): the mean over
+an ensemble of jittered starts, truncated backpropagation over windows, or both.
 
 Returns a ``Calibration``: per iteration the loss, the parameters and d(loss)/d(parameter) in the
 parameters' own units. An iteration whose loss or gradient is not finite, whose neighbour list
@@ -113,18 +115,78 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
     return out
 
 
-def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state):
-    """``f(z) -> (loss, diagnostics)`` with z the normalised parameters (jit this)."""
+@dataclass(frozen=True)
+class Gradient:
+    """How the loss of a rollout and its derivative are taken (``calibrate``, ``landscape``).
+
+    ``ensemble``: K starts, the given state and K - 1 copies with each fluid position moved by up to
+    ``jitter`` dx (uniform per axis, from ``seed``), run side by side (``jax.vmap``: K times the
+    memory). The loss is their mean and its derivative the mean derivative; their standard deviation is
+    the loss's own noise level. ``window``: truncated backpropagation over windows of that many steps
+    (``rollout``; None: through the whole run). The default is the plain derivative of one run.
+    """
+
+    ensemble: int = 1
+    jitter: float = 1e-4
+    window: int | None = None
+    seed: int = 1
+
+    def __post_init__(self):
+        if not (isinstance(self.ensemble, int) and self.ensemble >= 1):
+            raise ValueError(f"Gradient: ensemble must be an integer >= 1, got {self.ensemble!r}")
+        if not (np.isfinite(self.jitter) and 0 < self.jitter <= 0.1):
+            raise ValueError(f"Gradient: jitter must be in (0, 0.1] spacings, got {self.jitter!r}")
+        if self.window is not None and not (isinstance(self.window, int) and self.window >= 1):
+            raise ValueError(f"Gradient: window must be None or a number of steps >= 1, got {self.window!r}")
+
+    def starts(self, solver, state):
+        """The ensemble's start states, stacked on a leading axis of length ``ensemble``. The moves are far
+        inside the neighbour list's skin, so the list built for ``state`` serves them all."""
+        rng = np.random.default_rng(self.seed)
+        x0 = np.asarray(state.x)
+        xs = [x0] + [x0 + self.jitter * solver.scene.dx * rng.uniform(-1.0, 1.0, x0.shape) for _ in range(self.ensemble - 1)]
+        stacked = jax.tree_util.tree_map(lambda a: jnp.stack([a] * self.ensemble), state)
+        return stacked.replace(x=jnp.asarray(np.stack(xs), dtype=state.x.dtype))
+
+
+def rollout_loss(solver, loss: Callable, state, n_steps: int, chunk: int | None = None, gradient: Gradient | None = None):
+    """``g(params) -> (loss, {"overflow", "spread"})``: ``loss(diagnostics)`` of a rollout of ``n_steps``
+    from ``state``, taken as ``gradient`` says (default one run, the plain derivative); "spread" is the
+    ensemble's standard deviation of the loss (0 for one run)."""
+    gradient = gradient or Gradient()
+
+    def one(st, prm):
+        _, diag = rollout(solver.step, st, prm, n_steps, chunk, gradient.window)
+        return loss(diag), jnp.any(diag.overflow)
+
+    if gradient.ensemble == 1:
+        def g(prm):
+            val, over = one(state, prm)
+            return val, {"overflow": over, "spread": jnp.zeros_like(val)}
+        return g
+    starts = gradient.starts(solver, state)
+
+    def g(prm):
+        vals, over = jax.vmap(one, in_axes=(0, None))(starts, prm)
+        return jnp.mean(vals), {"overflow": jnp.any(over), "spread": jnp.std(vals)}
+
+    return g
+
+
+def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state,
+                   gradient: Gradient | None = None):
+    """``f(z) -> (loss, overflow)`` with z the normalised parameters (jit this)."""
     lo = jnp.asarray([bounds[n][0] for n in names])
     span = jnp.asarray([bounds[n][1] - bounds[n][0] for n in names])
+    g = rollout_loss(solver, loss, state, n_steps, chunk, gradient)
 
     def f(z):
         theta = lo + span * jnp.clip(z, 0.0, 1.0)  # a line search may try points outside
         prm = params
         for k, n in enumerate(names):
             prm = set_param(prm, n, theta[k].astype(jnp.asarray(get_param(params, n)).dtype))
-        _, diag = rollout(solver.step, state, prm, n_steps, chunk)
-        return loss(diag), diag.overflow
+        val, aux = g(prm)
+        return val, aux["overflow"]
 
     return f, lo, span
 
@@ -142,12 +204,14 @@ def _make_update(optimizer, f):
 
 def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, optimizer=None, iterations: int = 20,
               chunk: int | None = None, state=None, extra_capacity: int = 16, max_reallocations: int = 4,
-              progress: Callable | None = None) -> Calibration:
+              progress: Callable | None = None, gradient: Gradient | None = None) -> Calibration:
     """Fit the parameters ``fit`` = {path: (lo, hi)} (start values from ``params``) by ``iterations``
     optax updates of ``loss(diagnostics)`` over a rollout of ``n_steps`` from ``state`` (default
     ``solver.init``). ``optimizer``: an optax GradientTransformation (default adam(0.05) on the
     normalised coordinates); ``optax.lbfgs()`` (with its line search: more loss evaluations per
-    iteration, far fewer iterations on an ill-conditioned valley) works too. ``progress(k, loss, params, grads)`` is called after each iteration."""
+    iteration, far fewer iterations on an ill-conditioned valley) works too. ``progress(k, loss, params, grads)`` is called after each iteration.
+    ``gradient``: how the loss and its derivative are taken (``Gradient``: an ensemble of jittered
+    starts, truncated backpropagation; default the plain derivative of one run)."""
     import optax
 
     bounds = check_bounds(params, fit, getattr(getattr(solver, "config", None), "h_over_dx_max", None))
@@ -161,7 +225,7 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
 
     def compiled(capacity):  # the objective for a start state with a neighbour list of this much room
         st = solver.reallocate(state, params, extra_capacity=capacity)
-        f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st)
+        f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st, gradient)
         return jax.jit(jax.value_and_grad(f, has_aux=True)), _make_update(optimizer, f), lo, span
 
     vg, update, lo, span = compiled(extra_capacity)
@@ -226,6 +290,7 @@ class Landscape:
     slope: np.ndarray
     overflow: np.ndarray  # the neighbour list overflowed in that run (its loss is not the scene's)
     wall_time: float = 0.0
+    spread: np.ndarray | None = None  # an ensemble's standard deviation of the loss (Gradient.ensemble > 1)
 
     @property
     def rel_diff(self) -> np.ndarray:
@@ -237,17 +302,20 @@ class Landscape:
 
     def table(self, tol: float = 0.2) -> str:
         ok = self.agrees(tol)
-        rows = [f"| {self.name} | loss | reverse-mode d/d{self.name} | landscape slope | relative difference | within {tol:g} |",
-                "|---|---|---|---|---|---|"]
-        rows += [f"| {v:.6g} | {lo:.6g} | {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
-                 for v, lo, g, sl, d, k in zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok)]
+        sp = self.spread is not None and bool(np.any(self.spread > 0))
+        rows = [f"| {self.name} | loss |" + (" ensemble spread |" if sp else "")
+                + f" reverse-mode d/d{self.name} | landscape slope | relative difference | within {tol:g} |",
+                "|---|---|---|---|---|---|" + ("---|" if sp else "")]
+        rows += [f"| {v:.6g} | {lo:.6g} |" + (f" {self.spread[i]:.3g} |" if sp else "") + f" {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
+                 for i, (v, lo, g, sl, d, k) in enumerate(zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok))]
         return "\n".join(rows)
 
 
 def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True) -> Landscape:
-    """``f(theta) -> (loss, overflow)`` (JAX-traceable, theta a scalar) at each of ``values``
-    (ascending, at least 3): loss and reverse-mode derivative in one batched call (``jax.vmap``;
-    ``batch=False``: one value at a time, for memory), and the landscape's own slope from the losses."""
+    """``f(theta) -> (loss, overflow)`` (JAX-traceable, theta a scalar; or ``(loss, {"overflow",
+    "spread"})``, as ``rollout_loss``) at each of ``values`` (ascending, at least 3): loss and
+    reverse-mode derivative in one batched call (``jax.vmap``; ``batch=False``: one value at a time,
+    for memory), and the landscape's own slope from the losses."""
     v = np.asarray(values, dtype=float)
     if v.ndim != 1 or len(v) < 3 or not np.all(np.diff(v) > 0):
         raise ValueError(f"landscape: values must be at least 3 ascending numbers, got {np.round(v, 6).tolist()}")
@@ -255,45 +323,45 @@ def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True) -
     t0 = time.perf_counter()
     x = jnp.asarray(v, dtype=jnp.result_type(float))
     if batch:
-        (loss, over), grad = jax.jit(jax.vmap(vg))(x)
+        (loss, aux), grad = jax.jit(jax.vmap(vg))(x)
     else:
         one = jax.jit(vg)
         out = [one(xi) for xi in x]
-        loss, over, grad = (jnp.stack([o[0][0] for o in out]), jnp.stack([o[0][1] for o in out]),
-                            jnp.stack([o[1] for o in out]))
+        stack = lambda *a: jnp.stack(a)
+        (loss, aux), grad = jax.tree_util.tree_map(stack, *out)
+    over, spread = (aux["overflow"], np.asarray(aux["spread"], float)) if isinstance(aux, dict) else (aux, None)
     loss, grad = np.asarray(loss, float), np.asarray(grad, float)
     over = np.asarray(over).reshape(len(v), -1).any(axis=1)
     slope = np.gradient(loss, v, edge_order=2)  # central inside, one-sided at the ends; second order, uneven spacing allowed
-    return Landscape(name, v, loss, grad, slope, over, time.perf_counter() - t0)
+    return Landscape(name, v, loss, grad, slope, over, time.perf_counter() - t0, spread)
 
 
 def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps: int, chunk: int | None = None,
-              state=None, extra_capacity: int = 16, batch: bool = True) -> Landscape:
+              state=None, extra_capacity: int = 16, batch: bool = True, gradient: Gradient | None = None) -> Landscape:
     """The loss of ``loss(diagnostics)`` over a rollout of ``n_steps`` along the parameter ``name`` (a
-    path into Params, as ``calibrate``'s ``fit``) at ``values``, the others as in ``params``: look at
-    it before trusting a fit on that parameter (``Landscape.agrees``)."""
+    path into Params, as ``calibrate``'s ``fit``) at ``values``, the others as in ``params``, its
+    derivative taken as ``gradient`` says (``Gradient``): look at it before trusting a fit on that
+    parameter (``Landscape.agrees``)."""
     state = solver.reallocate(state if state is not None else solver.init(params), params, extra_capacity=extra_capacity)
     dtype = jnp.asarray(get_param(params, name)).dtype
-
-    def f(theta):
-        _, diag = rollout(solver.step, state, set_param(params, name, theta.astype(dtype)), n_steps, chunk)
-        return loss(diag), jnp.any(diag.overflow)
-
-    return landscape_of(f, values, name, batch)
+    g = rollout_loss(solver, loss, state, n_steps, chunk, gradient)
+    return landscape_of(lambda theta: g(set_param(params, name, theta.astype(dtype))), values, name, batch)
 
 
 def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_steps: int, chunk: int | None = None,
-               batch: bool = True, path: str | None = None, report: Callable | None = None, tol: float = 0.2) -> list:
+               batch: bool = True, path: str | None = None, report: Callable | None = None, tol: float = 0.2,
+               gradient: Gradient | None = None) -> list:
     """``landscape`` along each parameter of ``bounds`` ({name: (lo, hi)}) at ``k`` values across its
     bounds, in turn. After each parameter its summary line and ``Landscape.table`` go to ``report(text,
     land)`` (if given) and all so far to the markdown file ``path`` (if given), so a stopped run keeps
     the parameters it finished. Returns the Landscapes."""
     out, lines = [], []
     for name, (lo, hi) in bounds.items():
-        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n_steps, chunk=chunk, batch=batch)
+        land = landscape(solver, params, loss, name, np.linspace(lo, hi, k), n_steps, chunk=chunk, batch=batch,
+                         gradient=gradient)
         lines += [f"{name}: {k} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s ({'one batched call' if batch else 'one at a time'}, "
-                  f"compilation included); gradient within {100 * tol:g} % of the landscape's slope at "
-                  f"{int(land.agrees(tol).sum())} of {k}", "", land.table(tol), ""]
+                  f"compilation included{'; ' + describe(gradient) if gradient is not None else ''}); gradient within "
+                  f"{100 * tol:g} % of the landscape's slope at {int(land.agrees(tol).sum())} of {k}", "", land.table(tol), ""]
         if report is not None:
             report("\n".join(lines[-4:]), land)
         if path is not None:
@@ -301,6 +369,13 @@ def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_s
                 f.write("\n".join(lines))
         out.append(land)
     return out
+
+
+def describe(gradient: Gradient) -> str:
+    """One phrase for a summary line: how the derivative was taken."""
+    parts = [f"mean of {gradient.ensemble} starts jittered by up to {gradient.jitter:g} dx" if gradient.ensemble > 1 else "one run"]
+    parts.append(f"backpropagation truncated to windows of {gradient.window} steps" if gradient.window else "full backpropagation")
+    return ", ".join(parts)
 
 
 # ------------------------------------------------------------------------------------ data and scene files
@@ -390,10 +465,12 @@ def sensor_series(solver, params, n_steps: int, state=None, extra_capacity: int 
     return (np.arange(len(s)) + 1) * solver.dt, s
 
 
-def checkpoint_chunk(n_steps):
-    """A divisor of n_steps near sqrt(n_steps) (checkpointed chunks: memory ~ n/c + c states)."""
+def checkpoint_chunk(n_steps, within: int | None = None):
+    """A divisor of n_steps (of ``within``, a window of the run, if given) near sqrt(n_steps)
+    (checkpointed chunks: memory ~ n/c + c states)."""
+    m = within or n_steps
     best = 1
-    for c in range(1, n_steps + 1):
-        if n_steps % c == 0 and abs(c - n_steps**0.5) < abs(best - n_steps**0.5):
+    for c in range(1, m + 1):
+        if m % c == 0 and abs(c - n_steps**0.5) < abs(best - n_steps**0.5):
             best = c
     return best

@@ -3,7 +3,8 @@
     jisph run SCENE_OR_FILE [--set key=value ...] [--out DIR] [--quiet]
     jisph scenes
     jisph plot DIR [--data DATA_DIR]
-    jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--landscape K] [--out DIR]
+    jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--landscape K]
+                    [--ensemble K] [--backprop-window T] [--out DIR]
 
 ``run`` takes a scene file (see jisph.scenefile for the format) or a bare scene name, writes run.h5,
 run.xdmf (ParaView), sensors.csv and scene.toml into DIR (default runs/<name>-<timestamp>) and prints
@@ -15,6 +16,9 @@ SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes 
 calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png. With
 ``--landscape K`` it first writes landscape.md: per fitted parameter, the loss at K values across its
 bounds, the reverse-mode derivative and the landscape's own slope (``jisph.calibrate.landscape``).
+``--ensemble K`` and ``--backprop-window T`` take the loss and its derivative as the mean over K
+jittered starts and through windows of T only (``jisph.calibrate.Gradient``), for the landscape and
+the fit alike.
 """
 from __future__ import annotations
 
@@ -89,6 +93,13 @@ def _parser():
     c.add_argument("--landscape-only", action="store_true", help="stop after the landscape (no fit)")
     c.add_argument("--landscape-serial", action="store_true", help="the landscape one value at a time (memory), "
                    "not one batched call")
+    c.add_argument("--ensemble", type=int, default=1, metavar="K",
+                   help="the loss and its derivative as the mean over K starts, K - 1 of them jittered (jisph.calibrate.Gradient; "
+                   "K times the memory); the landscape then shows the loss's spread over them")
+    c.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest move of a start's positions (spacings)")
+    c.add_argument("--backprop-window", type=float, default=None, metavar="T",
+                   help="truncated backpropagation: derivatives through windows of T (units of the time scale) only; "
+                   "the run is lengthened to a whole number of windows")
     c.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/calibrate-<timestamp>)")
     c.add_argument("--quiet", action="store_true")
     return ap
@@ -128,6 +139,10 @@ def cmd_calibrate(a):
                                 ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
             if not (ok and np.isfinite(v)):
                 raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
+        if a.ensemble < 1:
+            raise ValueError(f"--ensemble must be an integer >= 1 (starts), got {a.ensemble}")
+        if not (np.isfinite(a.jitter) and 0 < a.jitter <= 0.1):
+            raise ValueError(f"--jitter must be in (0, 0.1] spacings, got {a.jitter}")
         if a.landscape != 0 and a.landscape < 3:  # the slope needs three losses
             raise ValueError(f"--landscape must be 0 (none) or at least 3 values, got {a.landscape}")
         if (a.landscape_only or a.landscape_serial) and not a.landscape:
@@ -139,8 +154,15 @@ def cmd_calibrate(a):
         data = cal.load_sensor_data(a.data, spec.scene, a.units)
         cal.check_bounds(params, fit, spec.config.h_over_dx_max)
         n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
-        chunk = cal.checkpoint_chunk(n_steps)
         T, _ = cal.scales(spec.scene)
+        window = None
+        if a.backprop_window is not None:
+            if not (np.isfinite(a.backprop_window) and a.backprop_window > 0):
+                raise ValueError(f"--backprop-window must be a finite time > 0 (units of the time scale), got {a.backprop_window}")
+            window = max(1, int(round(a.backprop_window * T / solver.dt)))
+            n_steps = window * int(np.ceil(n_steps / window))  # whole windows
+        gradient = cal.Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
+        chunk = cal.checkpoint_chunk(n_steps, within=window)
         if a.width * T > spec.end_time or a.max_shift * T > spec.end_time:  # --width 1e9 tried to allocate 3 TiB
             raise ValueError(f"--width {a.width:g} and --max-shift {a.max_shift:g} (units of the time scale, "
                              f"{T:.4g} s) must be shorter than the run, end_time / T = {spec.end_time / T:.4g}")
@@ -175,10 +197,10 @@ def cmd_calibrate(a):
     opt = optax.lbfgs() if a.optimizer == "lbfgs" else optax.adam(a.lr)
     say(f"jisph calibrate: {spec.source}: {n_steps} steps (dt {solver.dt:.4g} s, checkpoint chunks of {chunk}), "
         f"{'the landscape of' if a.landscape_only else 'fitting'} {', '.join(f'{k} in [{lo:g}, {hi:g}]' for k, (lo, hi) in fit.items())} to {', '.join(data)} "
-        f"({a.loss} loss)")
+        f"({a.loss} loss; {cal.describe(gradient)})")
     if a.landscape:
         cal.landscapes(solver, params, loss, fit, a.landscape, n_steps, chunk=chunk, batch=not a.landscape_serial,
-                       path=os.path.join(out, "landscape.md"), report=lambda text, land: say(text))
+                       path=os.path.join(out, "landscape.md"), report=lambda text, land: say(text), gradient=gradient)
         if a.landscape_only:
             say(f"jisph calibrate: landscape written to {out}/landscape.md; no fit (--landscape-only)")
             print(out)
@@ -189,7 +211,8 @@ def cmd_calibrate(a):
         say(f"  iteration {k:3d}  loss {val:.5g}  " + "  ".join(f"{n} {v:.5g} (d/d {grad[n]:+.3g})" for n, v in prm.items())
             + f"  [{time.perf_counter() - t0:.0f} s]")
 
-    res = cal.calibrate(solver, params, loss, fit, n_steps, opt, a.iterations, chunk=chunk, progress=progress)
+    res = cal.calibrate(solver, params, loss, fit, n_steps, opt, a.iterations, chunk=chunk, progress=progress,
+                        gradient=gradient)
     if not res.loss:
         print(f"jisph calibrate: {res.status}; nothing evaluated, nothing written", file=err)
         return 130 if res.status.startswith("interrupted") else 1

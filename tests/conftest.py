@@ -66,3 +66,12 @@ def shared_data():
     if not os.path.isdir(SHARED):
         pytest.skip("../shared/data not present")
     return SHARED
+
+
+@pytest.fixture
+def x64():
+    """Float64 for one test (gradient checks against finite differences), the setting restored after."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)

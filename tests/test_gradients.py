@@ -10,11 +10,6 @@ import pytest
 import jisph
 
 
-@pytest.fixture
-def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
 
 
 def _loss_fn(scene, n_steps, chunk=None, kick=0.0, boundary="mvmrg"):
@@ -111,3 +106,39 @@ def test_float32_gradient_is_finite_and_agrees_with_float64(dam_break_gradient):
     g32 = np.array([float(v) for v in g])
     assert np.all(np.isfinite(g32))
     np.testing.assert_allclose(g32, np.array(dam_break_gradient), rtol=2e-2)
+
+
+@pytest.mark.slow  # the estimator itself is checked on a stand-in model in test_calibrate.py
+def test_windowed_ensemble_gradient_of_a_still_tank_window_matches_its_definition(x64):
+    """jisph.calibrate.Gradient on the solver: windows of 10 of 20 steps and two starts. Reference: the
+    mean over the two starts of the loss with the second window restarted from where the unperturbed
+    run was after 10 steps, by central differences in h/dx."""
+    from jisph.calibrate import Gradient, rollout_loss
+
+    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
+    cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000})
+    p0 = jisph.default_params(scene)
+    solver = jisph.make_solver(scene, cfg, p0)
+    st0 = solver.reallocate(solver.init(p0), p0, extra_capacity=16)
+    st0 = st0.replace(u=st0.u + 0.05 * jnp.sin(10.0 * st0.x[:, ::-1]))
+    scale = (scene.rho0 * 9.81 * 0.1) ** 2
+    loss = lambda d: jnp.mean(d.sensors**2) / scale  # noqa: E731
+    est = Gradient(ensemble=2, jitter=1e-3, window=10)
+    g = rollout_loss(solver, loss, st0, 20, 5, est)
+    val, d = jax.jit(jax.value_and_grad(lambda h: g(p0.replace(h_over_dx=h))[0]))(jnp.asarray(1.3))
+    ten = jax.jit(lambda s, h: jisph.rollout(solver.step, s, p0.replace(h_over_dx=h), 10))
+    starts = est.starts(solver, st0)
+
+    def restarted(h):
+        out = []
+        for k in range(2):
+            s = jax.tree_util.tree_map(lambda a: a[k], starts)
+            mid, _ = ten(s, jnp.asarray(1.3))  # where the run was: the second window starts there
+            _, d1 = ten(s, h)
+            _, d2 = ten(mid, h)
+            out.append(float(jnp.mean(jnp.concatenate([d1.sensors, d2.sensors]) ** 2) / scale))
+        return np.mean(out)
+
+    np.testing.assert_allclose(float(val), restarted(1.3), rtol=1e-10)
+    eps = 1e-4
+    np.testing.assert_allclose(float(d), (restarted(1.3 + eps) - restarted(1.3 - eps)) / (2 * eps), rtol=1e-4)

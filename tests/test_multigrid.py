@@ -18,12 +18,6 @@ H = 1.3 * DX
 CUTOFF = 2.8 * DX  # 2 h_max with h_max = 1.4 dx, as in the step
 
 
-@pytest.fixture
-def x64():
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", previous)
 
 
 def _problem(counts, jitter=0.15, box_factor=2.0, seed=0, dtype=jnp.float32, max_coarse=256, walls=True):
