@@ -218,7 +218,9 @@ def wall_friction(nu: float = 8.9e-7, kappa: float = 0.41, roughness: float = 9.
             u_tau = kap * u_t / jnp.log(e * y_plus)
         tau = jnp.maximum(u_tau**2 - nu_ * u_t / y, 0.0)
         grad_gamma = jnp.sum(jnp.where(wall, ctx.v_all, 0.0)[..., None] * pf.gradw, 1)
-        delta = 2.0 * jnp.sqrt(jnp.sum(grad_gamma * grad_gamma, -1))
+        g2 = jnp.sum(grad_gamma * grad_gamma, -1)
+        # zero beyond the wall's reach: the norm's derivative there would be 0/0 (every gradient NaN)
+        delta = jnp.where(g2 > 0, 2.0 * jnp.sqrt(jnp.where(g2 > 0, g2, 1.0)), 0.0)
         a = -(tau * delta / u_t)[:, None] * slip
         return jnp.where(wet[:, None], a, 0.0)
 

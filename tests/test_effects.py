@@ -191,10 +191,11 @@ def test_inelastic_collision_keeps_momentum_and_loses_energy_in_a_cloud():
     assert np.sum((u + du) ** 2) < np.sum(u**2)
 
 
-def _floor_friction(u_profile, dx=0.01, h_over_dx=1.3, wall_speed=0.0, nu=1e-6, width=40, height=8, layers=4):
+def _floor_friction(u_profile, dx=0.01, h_over_dx=1.3, wall_speed=0.0, nu=1e-6, width=40, height=8, layers=4,
+                    context_only=False):
     """wall_friction's acceleration on a lattice of fluid over a flat floor at y = 0 (wall particles
     below it, moving along x at ``wall_speed``), u_x = u_profile(y); returns (a, x, the force per
-    wall length per unit density over the middle half, m^2/s^2)."""
+    wall length per unit density over the middle half, m^2/s^2); ``context_only``: (context, effect)."""
     from types import SimpleNamespace
 
     from jisph import operators as ops
@@ -215,6 +216,8 @@ def _floor_friction(u_profile, dx=0.01, h_over_dx=1.3, wall_speed=0.0, nu=1e-6, 
                           v_all=jnp.where(pf.mask, dx * dx, 0.0), wall_n=jnp.asarray(np.tile([0.0, 1.0], (nw, 1))),
                           wall_depth=jnp.asarray(-xw[:, 1]), wall_u=jnp.asarray(np.tile([wall_speed, 0.0], (nw, 1))))
     eff = fx.wall_friction(nu=nu)
+    if context_only:
+        return ctx, eff
     a = np.asarray(eff.accelerate(ctx, eff.defaults))
     mid = np.abs(xf[:, 0] - xs.mean()) < width * dx / 4
     return a, xf, a[mid, 0].sum() * dx * dx / (width / 2 * dx)
@@ -241,3 +244,18 @@ def test_wall_friction_sees_only_the_slip_against_the_wall():
     _, _, at_rest = _floor_friction(lambda y: 0.0 * y + 1.0)
     _, _, moving = _floor_friction(lambda y: 0.0 * y + 3.0, wall_speed=2.0)
     assert at_rest < 0 and abs(moving / at_rest - 1.0) < 1e-4
+
+
+def test_wall_friction_has_a_finite_derivative_beyond_the_walls_reach(x64):
+    """Rows beyond the kernel's reach of a wall have no wall gradient; the derivative of its norm there
+    was 0/0 and made every reverse-mode gradient of a run with wall friction NaN (through h: the
+    kernel gradients). The derivative of the floor's force in h/dx against central differences."""
+
+    def force(h):
+        ctx, eff = _floor_friction(lambda y: 0.0 * y + 1.0, h_over_dx=h, context_only=True)
+        return jnp.sum(eff.accelerate(ctx, eff.defaults)[:, 0])
+
+    g = float(jax.grad(force)(jnp.asarray(1.3)))
+    fd = float(force(1.3 + 1e-6) - force(1.3 - 1e-6)) / 2e-6
+    assert np.isfinite(g) and g != 0.0
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
