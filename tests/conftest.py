@@ -6,10 +6,12 @@ import tempfile
 # The tests' programs are small: compiling dominates their time, and XLA's CPU backend compiles them
 # faster with LLVM's lighter optimisation: a 20-step tank test 20.6 s at the default level, 12.4 s at 1,
 # 10.7 s at 0, but level 0 runs the mesh winding numbers 5.5x slower (57 s against 10.4; level 1:
-# 13.3 s). The suite on 2 cores: 1331 s at the default level, 842 s at 0, 948 s at 1. The results
-# differ from optimised code by reordered sums only. Set before jax starts its
-# backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
-XLA_TEST_FLAGS = "--xla_backend_optimization_level=1"
+# 13.3 s). The suite on 2 cores: 1331 s at the default level, 842 s at 0, 948 s at 1. XLA's older
+# loop emitters (use_fusion_emitters=false) compile faster still: a 20-step tank chunk 7.4 against
+# 11.3 s, its float32 gradient 21.7 against 37.5 s, and the suite 681 against 1045 s, measured one
+# after the other (jaxlib 0.10.2). The results differ from optimised code by reordered sums only. Set
+# before jax starts its backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
+XLA_TEST_FLAGS = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
 if XLA_TEST_FLAGS not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_TEST_FLAGS).strip()
 

@@ -38,6 +38,7 @@ def test_scenes_lists_the_scenes_config_and_effects(capsys):
         assert word in out
 
 
+@pytest.mark.xdist_group("cli_tiny_run")  # shares the module fixture tiny_run (pyproject: --dist loadgroup)
 def test_run_writes_the_files(tiny_run):
     for f in ("run.h5", "run.xdmf", "sensors.csv", "scene.toml"):
         assert os.path.getsize(os.path.join(tiny_run, f)) > 0
@@ -46,6 +47,7 @@ def test_run_writes_the_files(tiny_run):
     assert spec.scene.dx == pytest.approx(0.05) and spec.end_time == pytest.approx(END)
 
 
+@pytest.mark.xdist_group("cli_tiny_run")
 def test_run_output_has_fluid_and_walls_and_sampled_sensors(tiny_run):
     run = read_run(tiny_run)
     meta = run["metadata"]
@@ -75,6 +77,7 @@ def test_run_output_has_fluid_and_walls_and_sampled_sensors(tiny_run):
     assert "scene = \"hydrostatic\"" in meta["scene_toml"]
 
 
+@pytest.mark.xdist_group("cli_tiny_run")
 def test_plot_writes_the_figures(tiny_run, capsys):
     assert main(["plot", tiny_run]) == 0
     for f in ("sensors.png", "snapshots.png", "speed.png"):

@@ -23,6 +23,7 @@ def _bottom_after_one_step_from_zero(solver, step, params):
     return float(diag.sensors[0])
 
 
+@pytest.mark.xdist_group("compressible_tank")  # shares the module fixture tank (pyproject: --dist loadgroup)
 @pytest.mark.parametrize("screening", [0.05, 0.1])
 def test_first_step_pressure_is_screened_over_c_dt(tank, screening):
     """From still water with p = 0, one step of -p'' + kappa p = kappa p^n (= 0), kappa = 1/(c dt)^2,
@@ -44,6 +45,7 @@ def test_first_step_pressure_is_screened_over_c_dt(tank, screening):
     assert got < 0.8 * incompressible
 
 
+@pytest.mark.xdist_group("compressible_tank")
 def test_still_water_stays_hydrostatic(tank):
     """A steady state of the incompressible equation is one of the compressible one (p = p^n): from
     the hydrostatic start, 40 steps with c = 20 m/s (c dt = 2.6 cm) keep rho g H at the floor within

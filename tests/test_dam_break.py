@@ -45,6 +45,7 @@ def test_a_lid_closes_the_tank_at_its_top():
     assert float(closed.domain[1][1]) == 0.6 and float(open_.domain[1][1]) > 0.6
 
 
+@pytest.mark.xdist_group("dam_break_coarse_run")  # shares the module fixture coarse_run (pyproject: --dist loadgroup)
 def test_front_reaches_the_downstream_wall_about_when_measured(coarse_run):
     scene, solver, state, hist = coarse_run
     T = scene.info["time_scale"]
@@ -58,12 +59,14 @@ def test_front_reaches_the_downstream_wall_about_when_measured(coarse_run):
     assert 1.68 < arrival < 3.2
 
 
+@pytest.mark.xdist_group("dam_break_coarse_run")
 def test_no_particle_lost(coarse_run):
     scene, solver, state, hist = coarse_run
     assert np.all(hist.array("finite"))
     assert state.x.shape[0] == scene.n_fluid
 
 
+@pytest.mark.xdist_group("dam_break_coarse_run")
 def test_no_particle_inside_a_wall(coarse_run):
     scene, solver, state, hist = coarse_run
     tank = scene.shapes[:1]  # the gate leaves the water; the tank must hold every particle

@@ -48,13 +48,15 @@ def _check(loss, h=1.3, m=1.0, eps=1e-4, rtol=1e-4, marker=True):
                                       pytest.param("generalised_wall", marks=pytest.mark.slow)])
 def test_gradient_of_a_still_tank_window_matches_finite_differences(x64, boundary):
     """Every treatment; the generalised wall's pressure has no marker (the marker distance moves only
-    the wall velocity of the viscosity, a derivative near round-off), so its h/dx derivative alone."""
+    the wall velocity of the viscosity, a derivative near round-off), so its h/dx derivative alone.
+    The rollout runs as checkpointed chunks of 4 steps (jax.checkpoint, as calibration runs it): the
+    golden values were recorded with the plain rollout, so they also check that chunks change nothing."""
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
     m = jisph.boundary.get_boundary(boundary).default_marker_scale
-    gh, gm = _check(_loss_fn(scene, 20, kick=0.05, boundary=boundary), m=m, marker=boundary != "generalised_wall")
+    gh, gm = _check(_loss_fn(scene, 20, chunk=4, kick=0.05, boundary=boundary), m=m, marker=boundary != "generalised_wall")
     golden = os.path.join(os.path.dirname(__file__), "golden", f"gradient_still_tank_{boundary}.npz")
     if os.path.isfile(golden):  # and what the step computed before it was split into units, to 1e-9
-        ref = np.load(golden)  # (recorded at bf03a87 with this loss; see tests/test_golden.py)
+        ref = np.load(golden)  # (recorded at bf03a87 with this loss, plain rollout; see tests/test_golden.py)
         np.testing.assert_allclose([gh, gm], [float(ref["d_h_over_dx"]), float(ref["d_marker_scale"])], rtol=1e-9)
 
 
@@ -72,22 +74,19 @@ def dam_break_gradient():
         jax.config.update("jax_enable_x64", False)
 
 
+# both tests that use the float64 dam-break gradient on one worker (the pyproject's --dist loadgroup):
+# split between two, each would compute it (59-78 s)
+@pytest.mark.xdist_group("dam_break_gradient")
 def test_gradient_of_a_dam_break_window_with_moving_gate_matches_finite_differences(dam_break_gradient):
     assert all(np.isfinite(dam_break_gradient))
 
 
-def test_checkpointed_chunks_give_the_same_gradient(x64):
-    """Chunks of 4 steps under jax.checkpoint give the gradient of the plain rollout of the still-tank
-    window above (its golden value, recorded with the plain rollout)."""
-    scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
-    chunked = _loss_fn(scene, 20, chunk=4, kick=0.05)
-    g = jax.jit(jax.grad(chunked, argnums=(0, 1)))(jnp.asarray(1.3), jnp.asarray(1.0))
-    ref = np.load(os.path.join(os.path.dirname(__file__), "golden", "gradient_still_tank_mvmrg.npz"))
-    np.testing.assert_allclose(np.array(g), [float(ref["d_h_over_dx"]), float(ref["d_marker_scale"])], rtol=1e-9)
+def test_a_chunk_that_does_not_divide_the_run_is_refused():
     with pytest.raises(ValueError, match="does not divide"):
         jisph.rollout(lambda s, p: (s, None), None, None, 10, chunk=3)
 
 
+@pytest.mark.xdist_group("dam_break_gradient")
 def test_float32_gradient_is_finite_and_agrees_with_float64(dam_break_gradient):
     """In float32 a floor of 1e-30 on the marker completeness squared to 0 in the derivative, and every
     gradient was NaN from the first step (dry markers: 0 / 0); calibration runs in float32. The same
