@@ -38,7 +38,7 @@ from jisph.calibrate import Gradient, calibrate, checkpoint_chunk, load_sensor_d
 from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
-from lobovsky import THRESHOLD, WINDOW  # noqa: E402
+from lobovsky import RELAXATION_TIME, SHIFTING, SOUND_SPEED, THRESHOLD, WALL_FRICTION, WINDOW  # noqa: E402
 
 IMPACT_WINDOW = (2.2, 3.4)  # t*: the first impact at sensors 2 and 4 (experiment: 2.46 and 2.77)
 
@@ -98,13 +98,18 @@ def main():
     ap.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest initial move (spacings)")
     ap.add_argument("--backprop-window", type=float, default=None, metavar="T",
                     help="truncated backpropagation over windows of T (t*); the run is lengthened to whole windows")
+    ap.add_argument("--default-physics", action="store_true",
+                    help="the physics of experiments/lobovsky.py's default command (sound speed, relaxation time, shifting, "
+                    "wall friction), not the library's defaults")
     ap.add_argument("--data", default=None, help="directory holding lobovsky2014_H300/ (default ../shared/data)")
     ap.add_argument("--out", default="results/calibrate_lobovsky")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
 
-    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3)
-    params = jisph.default_params(scene)
+    physics = dict(shifting=SHIFTING, wall_friction=WALL_FRICTION) if a.default_physics else {}
+    scene = jisph.scenes.lobovsky_dam_break(dim=2, dx=a.dx, water_height=0.3, **physics)
+    params = jisph.default_params(scene, **(dict(sound_speed=SOUND_SPEED, relaxation_time=RELAXATION_TIME)
+                                            if a.default_physics else {}))
     solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=a.h_bounds[1]), params)
     T, P = scene.info["time_scale"], scene.info["pressure_scale"]
     n = int(math.ceil(a.t_end * T / solver.dt))
