@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from jisph.calibrate import Gradient, calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param  # noqa: E402
+from jisph.calibrate import Gradient, calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param, whole_windows  # noqa: E402
 from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
@@ -97,7 +97,7 @@ def main():
                     help="loss and derivative as the mean over K starts, K - 1 jittered by up to --jitter dx (jisph.calibrate.Gradient)")
     ap.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest initial move (spacings)")
     ap.add_argument("--backprop-window", type=float, default=None, metavar="T",
-                    help="truncated backpropagation over windows of T (t*); the run is lengthened to whole windows")
+                    help="truncated backpropagation over windows of about T (t*); the run grows by under a step per window")
     ap.add_argument("--default-physics", action="store_true",
                     help="the physics of experiments/lobovsky.py's default command (sound speed, relaxation time, shifting, "
                     "wall friction), not the library's defaults")
@@ -113,9 +113,9 @@ def main():
     solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=a.h_bounds[1]), params)
     T, P = scene.info["time_scale"], scene.info["pressure_scale"]
     n = int(math.ceil(a.t_end * T / solver.dt))
-    window = None if a.backprop_window is None else max(1, round(a.backprop_window * T / solver.dt))
-    if window:
-        n = window * math.ceil(n / window)
+    window = None
+    if a.backprop_window is not None:
+        window, n = whole_windows(n, round(a.backprop_window * T / solver.dt))
     gradient = Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
     data = load_sensor_data([a.data or default_data_dir()], scene)
     unknown = [s for s in a.fit_sensors if s not in data]

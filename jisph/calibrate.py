@@ -465,6 +465,16 @@ def sensor_series(solver, params, n_steps: int, state=None, extra_capacity: int 
     return (np.arange(len(s)) + 1) * solver.dt, s
 
 
+def whole_windows(n_steps: int, target: int) -> tuple[int, int]:
+    """(window, steps): windows of about ``target`` steps (``Gradient.window``) that make up a run of
+    at least ``n_steps``: as many windows as fit best, each ceil(n_steps / count) steps, so the run
+    grows by fewer steps than there are windows (rounding the run up to a multiple of ``target`` could
+    add most of a window and move the loss's end)."""
+    count = max(1, round(n_steps / max(1, target)))
+    window = -(-n_steps // count)
+    return window, window * count
+
+
 def checkpoint_chunk(n_steps, within: int | None = None):
     """A divisor of n_steps (of ``within``, a window of the run, if given) near sqrt(n_steps)
     (checkpointed chunks: memory ~ n/c + c states)."""

@@ -99,7 +99,7 @@ def _parser():
     c.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest move of a start's positions (spacings)")
     c.add_argument("--backprop-window", type=float, default=None, metavar="T",
                    help="truncated backpropagation: derivatives through windows of T (units of the time scale) only; "
-                   "the run is lengthened to a whole number of windows")
+                   "the run is lengthened by less than a step per window to whole windows")
     c.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/calibrate-<timestamp>)")
     c.add_argument("--quiet", action="store_true")
     return ap
@@ -159,8 +159,7 @@ def cmd_calibrate(a):
         if a.backprop_window is not None:
             if not (np.isfinite(a.backprop_window) and a.backprop_window > 0):
                 raise ValueError(f"--backprop-window must be a finite time > 0 (units of the time scale), got {a.backprop_window}")
-            window = max(1, int(round(a.backprop_window * T / solver.dt)))
-            n_steps = window * int(np.ceil(n_steps / window))  # whole windows
+            window, n_steps = cal.whole_windows(n_steps, int(round(a.backprop_window * T / solver.dt)))
         gradient = cal.Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
         chunk = cal.checkpoint_chunk(n_steps, within=window)
         if a.width * T > spec.end_time or a.max_shift * T > spec.end_time:  # --width 1e9 tried to allocate 3 TiB

@@ -273,3 +273,13 @@ def test_the_landscape_reports_the_ensemble_spread():
                      gradient=Gradient(ensemble=3, jitter=0.05))
     assert land.spread.shape == (4,) and np.all(land.spread > 0)
     assert "ensemble spread" in land.table()
+
+
+def test_whole_windows_lengthen_the_run_by_less_than_a_step_per_window():
+    from jisph.calibrate import whole_windows
+
+    for n, target in ((462, 29), (462, 115), (462, 1000), (10, 3), (1, 5), (97, 1)):
+        w, steps = whole_windows(n, target)
+        count = steps // w
+        assert steps % w == 0 and n <= steps < n + count, (n, target, w, steps)
+    assert whole_windows(462, 115) == (116, 464)  # not 575 steps: 5 windows of 115
