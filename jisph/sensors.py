@@ -102,8 +102,11 @@ def probe_pressure(points, x, p, kernel: Kernel, h, volume, rho0, accel, thresho
     w = kernel.w(r, h) * volume
     val = p[None, :] + rho0 * jnp.einsum("mnd,d->mn", d, jnp.asarray(accel, x.dtype))
     den = jnp.sum(w, axis=1)
-    out = jnp.sum(w * val, axis=1) / jnp.where(den > 0, den, 1.0)
-    return jnp.where(den >= threshold, out, 0.0)
+    # the same guard as the output's: a tiny kernel sum (a particle at the support's edge) squared to 0
+    # in float32 and made the derivative 0/0 (NaN) while the value was discarded
+    dry = den < threshold
+    out = jnp.sum(w * val, axis=1) / jnp.where(dry, 1.0, den)
+    return jnp.where(dry, 0.0, out)
 
 
 def sensor_pressures(sample_points, owner, n_sensors, x, p, kernel, h, volume, rho0, accel, threshold=0.1):

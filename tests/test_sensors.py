@@ -74,6 +74,24 @@ def test_dry_sensor_reads_zero_and_a_barely_wet_one_too():
     assert probe(at_surface, x, p, threshold=0.9)[0] == 0.0
 
 
+def test_a_particle_at_the_edge_of_a_dry_probes_support_has_a_finite_derivative():
+    """One particle just inside 2h of a probe: the kernel sum is about 1e-22, below the threshold, so
+    the probe reads 0; in float32 that sum squared is 0, and the derivative of the discarded quotient
+    was 0/0 (NaN: a dam-break gradient through the impact at one parameter value in eight)."""
+    import jax
+
+    k = get_kernel("wendland_c2", 2)
+    pt = jnp.asarray([[0.0, 0.0]], jnp.float32)
+
+    def read(y):
+        x = jnp.stack([jnp.zeros_like(y), y])[None, :]
+        return probe_pressure(pt, x, jnp.asarray([1000.0], jnp.float32), k, H, DX**2, RHO, jnp.asarray([0.0, -G]))[0]
+
+    y = jnp.asarray(2 * H * (1 - 2e-6), jnp.float32)
+    assert float(read(y)) == 0.0
+    assert float(jax.grad(read)(y)) == 0.0  # NaN before
+
+
 def test_face_average_of_a_transducer():
     # a 4.2 mm face centred at y on the wall: points across the face, tangential to the wall; in a
     # linear field their mean is the centre value
