@@ -10,8 +10,6 @@ import pytest
 import jisph
 
 
-
-
 def _loss_fn(scene, n_steps, chunk=None, kick=0.0, boundary="mvmrg"):
     cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000}, boundary=boundary)
     p0 = jisph.default_params(scene, boundary=boundary)
