@@ -9,7 +9,7 @@ import tempfile
 # 13.3 s). The suite on 2 cores: 1331 s at the default level, 842 s at 0, 948 s at 1. XLA's older
 # loop emitters (use_fusion_emitters=false) compile faster still: a 20-step tank chunk 7.4 against
 # 11.3 s, its float32 gradient 21.7 against 37.5 s, and the suite 681 against 1045 s, measured one
-# after the other (jaxlib 0.10.2; on a clean clone, other days: 849 against 925 s). The results differ
+# after the other (jaxlib 0.10.2; on a clean clone 849 and 963 s on one day, 925 s before). The results differ
 # from optimised code by reordered sums only. Set
 # before jax starts its backend; the notebooks' kernels inherit it. The goldens are recorded the same way.
 XLA_TEST_FLAGS = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
