@@ -115,6 +115,17 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
     return out
 
 
+def check_gradient_options(ensemble, jitter, window=None,
+                           names=("Gradient: ensemble", "Gradient: jitter", "Gradient: window")):
+    """``Gradient``'s ranges, with the options named as the caller names them (``jisph calibrate``: its flags)."""
+    if not (isinstance(ensemble, int) and ensemble >= 1):
+        raise ValueError(f"{names[0]} must be an integer >= 1 (starts), got {ensemble!r}")
+    if not (np.isfinite(jitter) and 0 < jitter <= 0.1):
+        raise ValueError(f"{names[1]} must be in (0, 0.1] spacings, got {jitter!r}")
+    if window is not None and not (isinstance(window, int) and window >= 1):
+        raise ValueError(f"{names[2]} must be None or a number of steps >= 1, got {window!r}")
+
+
 @dataclass(frozen=True)
 class Gradient:
     """How the loss of a rollout and its derivative are taken (``calibrate``, ``landscape``).
@@ -132,12 +143,7 @@ class Gradient:
     seed: int = 1
 
     def __post_init__(self):
-        if not (isinstance(self.ensemble, int) and self.ensemble >= 1):
-            raise ValueError(f"Gradient: ensemble must be an integer >= 1, got {self.ensemble!r}")
-        if not (np.isfinite(self.jitter) and 0 < self.jitter <= 0.1):
-            raise ValueError(f"Gradient: jitter must be in (0, 0.1] spacings, got {self.jitter!r}")
-        if self.window is not None and not (isinstance(self.window, int) and self.window >= 1):
-            raise ValueError(f"Gradient: window must be None or a number of steps >= 1, got {self.window!r}")
+        check_gradient_options(self.ensemble, self.jitter, self.window)
 
     def starts(self, solver, state):
         """The ensemble's start states, stacked on a leading axis of length ``ensemble``. The moves are far

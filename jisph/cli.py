@@ -139,10 +139,7 @@ def cmd_calibrate(a):
                                 ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
             if not (ok and np.isfinite(v)):
                 raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
-        if a.ensemble < 1:
-            raise ValueError(f"--ensemble must be an integer >= 1 (starts), got {a.ensemble}")
-        if not (np.isfinite(a.jitter) and 0 < a.jitter <= 0.1):
-            raise ValueError(f"--jitter must be in (0, 0.1] spacings, got {a.jitter}")
+        cal.check_gradient_options(a.ensemble, a.jitter, names=("--ensemble", "--jitter", "--backprop-window"))
         if a.landscape != 0 and a.landscape < 3:  # the slope needs three losses
             raise ValueError(f"--landscape must be 0 (none) or at least 3 values, got {a.landscape}")
         if (a.landscape_only or a.landscape_serial) and not a.landscape:
