@@ -4,6 +4,9 @@ experiment's sensor 2 (run 5), and report every sensor before and after.
     python experiments/calibrate_lobovsky.py                       # dx = 20 mm, to t* = 3.4, 8 adam steps
     python experiments/calibrate_lobovsky.py --fit-sensors sensor2 sensor4 --loss shift
     python experiments/calibrate_lobovsky.py --dx 0.01 --t-end 3.2 --fit-sensors sensor2 sensor4 --landscape 8 --landscape-only
+    python experiments/calibrate_lobovsky.py --t-end 3.2 --fit-sensors sensor2 sensor4 --default-physics --smoothing 0.15 \
+        --start 1.5 1.4 --iterations 12          # the fit through the first impact, from an off start
+    python experiments/calibrate_lobovsky.py ... --twin 1.3 1.0   # the same against the model's own traces at known values
 
 The fit minimises one of jisph.losses (default ``impact``: centroid time and impulse of the first
 impact, windows t* in [2.2, 3.4]; run-to-run scatter of the peaks makes a point-wise loss against one
@@ -17,6 +20,11 @@ summary.json, before_after.png}.
 ``jisph.calibrate.landscape``) and prints and plots, per value, the loss, its reverse-mode
 derivative and the landscape's own central-difference slope: where they disagree, the gradient does
 not describe the loss and a fit on it is not to be trusted (landscape.md, landscape.png).
+
+Through the impact the loss is rough far below any step a fit takes, and the reverse-mode
+derivative is that roughness: ``--smoothing S`` takes instead the least-squares slope through the
+loss at the parameters and ``--samples`` points moved by S of each span (forward runs only,
+``jisph.calibrate.Gradient``); the landscape then also gives its own trend at that scale.
 """
 from __future__ import annotations
 
@@ -34,7 +42,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
-from jisph.calibrate import Gradient, calibrate, checkpoint_chunk, load_sensor_data, sensor_loss, sensor_series, set_param, whole_windows  # noqa: E402
+from jisph.calibrate import (Gradient, calibrate, check_bounds, checkpoint_chunk, describe, load_sensor_data, rollout_loss,  # noqa: E402
+                             sensor_loss, sensor_series, set_param, whole_windows)
 from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
@@ -68,7 +77,7 @@ def plot_landscape(land, path):
     ax[0].set_xlabel(land.name)
     ax[0].set_ylabel("loss")
     ax[1].plot(land.values, land.slope, "o-", label="landscape slope (central differences)")
-    ax[1].plot(land.values, land.grad, "s", label="reverse-mode gradient")
+    ax[1].plot(land.values, land.grad, "s", label=f"{land.derivative} derivative")
     ax[1].set_xlabel(land.name)
     ax[1].set_ylabel(f"d loss / d {land.name}")
     ax[1].legend(fontsize=7)
@@ -85,6 +94,12 @@ def main():
     ap.add_argument("--loss", choices=["impact", "smoothed", "shift"], default="impact")
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--lr", type=float, default=0.08, help="adam, on parameters normalised to their bounds")
+    ap.add_argument("--start", type=float, nargs=2, default=None, metavar=("H", "M"),
+                    help="h/dx and marker_scale to start the fit from (default the library's 1.3 and 1.0); the loss at "
+                    "the defaults is reported beside it")
+    ap.add_argument("--twin", type=float, nargs=2, default=None, metavar=("H", "M"),
+                    help="a twin experiment: the data are this model's own sensor traces at h/dx H and marker_scale M "
+                    "(same window and loss), not the experiment's")
     ap.add_argument("--h-bounds", type=float, nargs=2, default=(1.1, 1.6))
     ap.add_argument("--marker-bounds", type=float, nargs=2, default=(0.5, 1.5))
     ap.add_argument("--landscape", type=int, default=0, metavar="K", help="K values per parameter, before the fit")
@@ -98,6 +113,10 @@ def main():
     ap.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest initial move (spacings)")
     ap.add_argument("--backprop-window", type=float, default=None, metavar="T",
                     help="truncated backpropagation over windows of about T (t*); the run grows by under a step per window")
+    ap.add_argument("--smoothing", type=float, default=None, metavar="S",
+                    help="the derivative smoothed over S of each parameter's span: least-squares slope through the loss at the "
+                    "parameters and --samples moved points, forward runs only (jisph.calibrate.Gradient)")
+    ap.add_argument("--samples", type=int, default=8, help="--smoothing: moved points (an even number)")
     ap.add_argument("--default-physics", action="store_true",
                     help="the physics of experiments/lobovsky.py's default command (sound speed, relaxation time, shifting, "
                     "wall friction), not the library's defaults")
@@ -116,11 +135,16 @@ def main():
     window = None
     if a.backprop_window is not None:
         window, n = whole_windows(n, round(a.backprop_window * T / solver.dt))
-    gradient = Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
+    gradient = Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window, smoothing=a.smoothing, samples=a.samples)
     data = load_sensor_data([a.data or default_data_dir()], scene)
     unknown = [s for s in a.fit_sensors if s not in data]
     if unknown:
         raise SystemExit(f"--fit-sensors {unknown}: the experiment has data for {sorted(data)} only")
+    if a.twin is not None:  # the model's own traces at known parameters, sampled at its steps
+        truth = set_param(set_param(params, "h_over_dx", np.float32(a.twin[0])), "marker_scale", np.float32(a.twin[1]))
+        ts, ps = sensor_series(solver, truth, n)
+        names = [s_.name for s_ in scene.sensors]
+        data = {k: (ts, ps[:, names.index(k)]) for k in data}
     fit_data = {k: data[k] for k in a.fit_sensors}
     opts = dict(windows={k: [IMPACT_WINDOW] for k in fit_data}) if a.loss == "impact" else dict(width=0.05, t_range=(2.0, a.t_end))
     loss = sensor_loss(solver, fit_data, n, a.loss, **opts)
@@ -131,6 +155,10 @@ def main():
                    batch=not a.landscape_serial, gradient=gradient)
         if a.landscape_only:
             return
+    defaults = params
+    if a.start is not None:
+        params = set_param(set_param(params, "h_over_dx", np.float32(a.start[0])), "marker_scale", np.float32(a.start[1]))
+        check_bounds(params, fit)
     print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"{n} steps to t* {a.t_end}; fitting {list(fit)} to {a.fit_sensors} ({a.loss} loss), adam lr {a.lr}", flush=True)
     t0 = time.perf_counter()
@@ -141,9 +169,16 @@ def main():
                         flush=True))
     wall = time.perf_counter() - t0
     best_loss, best = res.best()
+    loss_default = float(rollout_loss(solver, loss, solver.reallocate(solver.init(defaults), defaults, extra_capacity=16), n,
+                                      checkpoint_chunk(n))(defaults)[0])
     after = params
     for k, v in best.items():
         after = set_param(after, k, np.asarray(v, np.float32))
+    if a.twin is not None:
+        print(f"twin: truth h/dx {a.twin[0]:g}, marker_scale {a.twin[1]:g}; best h/dx {best['h_over_dx']:.4f} "
+              f"({100 * (best['h_over_dx'] / a.twin[0] - 1):+.2f} %), marker_scale {best['marker_scale']:.4f} "
+              f"({100 * (best['marker_scale'] / a.twin[1] - 1):+.2f} %)")
+    print(f"loss at the defaults (h/dx {float(defaults.h_over_dx):g}, marker_scale {float(defaults.marker_scale):g}): {loss_default:.4g}")
     series = {"before": sensor_series(solver, params, n), "after": sensor_series(solver, after, n)}
     names = [s.name for s in scene.sensors]
     report = {}
@@ -174,7 +209,7 @@ def main():
     plot_calibration(os.path.join(a.out, "before_after.png"), scene, data, series, res)
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(dict(dx=a.dx, t_end_star=a.t_end, steps=n, fit_sensors=a.fit_sensors, loss=a.loss, status=res.status,
-                       loss_before=res.loss[0], loss_best=best_loss, params_before=res.params[0], params_best=best,
+                       loss_before=res.loss[0], loss_best=best_loss, loss_default=loss_default, derivative=describe(gradient), twin=a.twin, params_before=res.params[0], params_best=best,
                        sensors=report, wall_time_s=wall), f, indent=1, default=float)
     print(f"wrote {a.out}/history.csv, summary.json, before_after.png")
 

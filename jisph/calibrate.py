@@ -115,8 +115,9 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
     return out
 
 
-def check_gradient_options(ensemble, jitter, window=None,
-                           names=("Gradient: ensemble", "Gradient: jitter", "Gradient: window")):
+def check_gradient_options(ensemble, jitter, window=None, smoothing=None, samples=8,
+                           names=("Gradient: ensemble", "Gradient: jitter", "Gradient: window", "Gradient: smoothing",
+                                  "Gradient: samples")):
     """``Gradient``'s ranges, with the options named as the caller names them (``jisph calibrate``: its flags)."""
     if not (isinstance(ensemble, int) and ensemble >= 1):
         raise ValueError(f"{names[0]} must be an integer >= 1 (starts), got {ensemble!r}")
@@ -124,26 +125,48 @@ def check_gradient_options(ensemble, jitter, window=None,
         raise ValueError(f"{names[1]} must be in (0, 0.1] spacings, got {jitter!r}")
     if window is not None and not (isinstance(window, int) and window >= 1):
         raise ValueError(f"{names[2]} must be None or a number of steps >= 1, got {window!r}")
+    if smoothing is None:
+        return
+    if not (np.isfinite(smoothing) and 0 < smoothing <= 0.5):
+        raise ValueError(f"{names[3]} must be in (0, 0.5] (a fraction of each parameter's span), got {smoothing!r}")
+    if not (isinstance(samples, int) and samples >= 2 and samples % 2 == 0):
+        raise ValueError(f"{names[4]} must be an even integer >= 2 (pairs of opposite moves), got {samples!r}")
+    if ensemble > 1 or window is not None:
+        raise ValueError(f"{names[3]} takes no derivative through the run: {names[0]} and {names[2]} do not apply to it")
 
 
 @dataclass(frozen=True)
 class Gradient:
     """How the loss of a rollout and its derivative are taken (``calibrate``, ``landscape``).
 
+    ``smoothing``: the derivative of the loss smoothed at the fit's own scale, zeroth order (no
+    backpropagation): the slope of the least-squares line (plane) through the loss at the parameters
+    and at ``samples`` points moved by ``smoothing`` times each parameter's span (``calibrate``: its
+    bounds; ``landscape``: the range of its values) along standard-normal directions in opposite pairs,
+    fixed by ``seed``. Those runs go side by side (``jax.vmap``, forward only); the fit's residual RMS is
+    the loss's roughness at that scale. Through an impact the loss varies on scales far below any
+    step a fit takes, and there the local derivative describes that roughness, not the trend.
     ``ensemble``: K starts, the given state and K - 1 copies with each fluid position moved by up to
-    ``jitter`` dx (uniform per axis, from ``seed``), run side by side (``jax.vmap``: K times the
-    memory). The loss is their mean and its derivative the mean derivative; their standard deviation is
-    the loss's own noise level. ``window``: truncated backpropagation over windows of that many steps
-    (``rollout``; None: through the whole run). The default is the plain derivative of one run.
+    ``jitter`` dx (uniform per axis, from ``seed``), run side by side (K times the memory); the loss is
+    their mean, its derivative the mean derivative and their standard deviation the loss's own noise
+    level. ``window``: truncated backpropagation over windows of that many steps (``rollout``; None:
+    through the whole run). The default is the plain derivative of one run.
     """
 
     ensemble: int = 1
     jitter: float = 1e-4
     window: int | None = None
     seed: int = 1
+    smoothing: float | None = None
+    samples: int = 8
 
     def __post_init__(self):
-        check_gradient_options(self.ensemble, self.jitter, self.window)
+        check_gradient_options(self.ensemble, self.jitter, self.window, self.smoothing, self.samples)
+
+    def directions(self, n: int) -> np.ndarray:
+        """(samples, n) standard-normal moves in opposite pairs (``smoothing``), from ``seed``."""
+        e = np.random.default_rng(self.seed).standard_normal((self.samples // 2, n))
+        return np.concatenate([e, -e])
 
     def starts(self, solver, state):
         """The ensemble's start states, stacked on a leading axis of length ``ensemble``. The moves are far
@@ -177,6 +200,34 @@ def rollout_loss(solver, loss: Callable, state, n_steps: int, chunk: int | None 
         return jnp.mean(vals), {"overflow": jnp.any(over), "spread": jnp.std(vals)}
 
     return g
+
+
+def value_and_grad(f: Callable, gradient: Gradient | None = None, span=1.0) -> Callable:
+    """``jax.value_and_grad(f, has_aux=True)`` for ``f(theta) -> (loss, aux)`` (theta a scalar or a
+    vector; aux the overflow flag or ``rollout_loss``'s dict), or with ``gradient.smoothing`` its
+    zeroth-order counterpart: f at theta and at theta + smoothing * span * e_i (``Gradient.directions``)
+    in one batched call; the loss is the one at theta, the derivative the least-squares slope through all
+    of them, the overflow flag any run's, and a dict aux's "spread" the fit's residual RMS."""
+    if gradient is None or gradient.smoothing is None:
+        return jax.value_and_grad(f, has_aux=True)
+
+    def vg(theta):
+        theta = jnp.asarray(theta)
+        n = theta.size
+        move = jnp.asarray(gradient.smoothing * np.asarray(span, float) * gradient.directions(n), theta.dtype)
+        move = jnp.concatenate([jnp.zeros((1, n), theta.dtype), move])  # the point itself first
+        vals, aux = jax.vmap(f)((theta.reshape(1, n) + move).reshape((-1,) + theta.shape))
+        design = jnp.concatenate([jnp.ones((len(move), 1), theta.dtype), move], axis=1)
+        coef = jnp.linalg.solve(design.T @ design, design.T @ vals)
+        resid = vals - design @ coef
+        noise = jnp.sqrt(jnp.sum(resid**2) / max(1, len(move) - n - 1))
+        if isinstance(aux, dict):
+            aux = {"overflow": jnp.any(aux["overflow"]), "spread": noise}
+        else:
+            aux = jnp.any(aux)
+        return (vals[0], aux), coef[1:].reshape(theta.shape)
+
+    return vg
 
 
 def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state,
@@ -232,7 +283,7 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
     def compiled(capacity):  # the objective for a start state with a neighbour list of this much room
         st = solver.reallocate(state, params, extra_capacity=capacity)
         f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st, gradient)
-        return jax.jit(jax.value_and_grad(f, has_aux=True)), _make_update(optimizer, f), lo, span
+        return jax.jit(value_and_grad(f, gradient)), _make_update(optimizer, f), lo, span
 
     vg, update, lo, span = compiled(extra_capacity)
     theta0 = np.array([float(get_param(params, n)) for n in names])
@@ -296,36 +347,61 @@ class Landscape:
     slope: np.ndarray
     overflow: np.ndarray  # the neighbour list overflowed in that run (its loss is not the scene's)
     wall_time: float = 0.0
-    spread: np.ndarray | None = None  # an ensemble's standard deviation of the loss (Gradient.ensemble > 1)
+    spread: np.ndarray | None = None  # the loss's noise: an ensemble's standard deviation, a smoothed fit's residual RMS
+    derivative: str = "reverse-mode"  # or "smoothed" (Gradient.smoothing)
+    width: float | None = None  # the smoothing's scale in the parameter's units (Gradient.smoothing)
+
+    @property
+    def trend(self) -> np.ndarray | None:
+        """With a smoothing ``width``: the landscape's own slope at that scale, the weighted least-squares
+        line through all its (non-overflowed) losses with Gaussian weights of that width about each value.
+        The runs differ from the smoothed derivative's moved ones, so it checks that derivative
+        against the losses it did not see."""
+        if self.width is None:
+            return None
+        ok = ~self.overflow
+        out = np.full(len(self.values), np.nan)
+        for j, v in enumerate(self.values):
+            w = np.exp(-0.5 * ((self.values[ok] - v) / self.width) ** 2)
+            A = np.stack([np.ones(ok.sum()), self.values[ok] - v], axis=1) * np.sqrt(w)[:, None]
+            out[j] = np.linalg.lstsq(A, self.loss[ok] * np.sqrt(w), rcond=None)[0][1]
+        return out
 
     @property
     def rel_diff(self) -> np.ndarray:
         return np.abs(self.grad - self.slope) / np.maximum(np.abs(self.slope), 1e-300)
 
-    def agrees(self, tol: float = 0.2) -> np.ndarray:
-        """Per value: the gradient within ``tol`` of the landscape's slope (and the run did not overflow)."""
-        return (self.rel_diff <= tol) & ~self.overflow
+    def agrees(self, tol: float = 0.2, against: str = "slope") -> np.ndarray:
+        """Per value: the gradient within ``tol`` of the landscape's slope (``against="trend"``: of its
+        trend) and the run did not overflow."""
+        ref = self.slope if against == "slope" else self.trend
+        return (np.abs(self.grad - ref) <= tol * np.abs(ref)) & ~self.overflow
 
     def table(self, tol: float = 0.2) -> str:
         ok = self.agrees(tol)
         sp = self.spread is not None and bool(np.any(self.spread > 0))
-        rows = [f"| {self.name} | loss |" + (" ensemble spread |" if sp else "")
-                + f" reverse-mode d/d{self.name} | landscape slope | relative difference | within {tol:g} |",
-                "|---|---|---|---|---|---|" + ("---|" if sp else "")]
-        rows += [f"| {v:.6g} | {lo:.6g} |" + (f" {self.spread[i]:.3g} |" if sp else "") + f" {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
-                 for i, (v, lo, g, sl, d, k) in enumerate(zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok))]
+        tr = self.trend
+        rows = [f"| {self.name} | loss |" + (" loss noise |" if sp else "")
+                + f" {self.derivative} d/d{self.name} | landscape slope | relative difference | within {tol:g} |"
+                + (f" landscape trend (width {self.width:.3g}) | relative difference |" if tr is not None else ""),
+                "|---|---|---|---|---|---|" + ("---|" if sp else "") + ("---|---|" if tr is not None else "")]
+        for i, (v, lo, g, sl, d, k) in enumerate(zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok)):
+            rows.append(f"| {v:.6g} | {lo:.6g} |" + (f" {self.spread[i]:.3g} |" if sp else "")
+                        + f" {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
+                        + (f" {tr[i]:.4g} | {abs(g - tr[i]) / max(abs(tr[i]), 1e-300):.3g} |" if tr is not None else ""))
         return "\n".join(rows)
 
 
-def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True) -> Landscape:
+def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True, gradient: Gradient | None = None) -> Landscape:
     """``f(theta) -> (loss, overflow)`` (JAX-traceable, theta a scalar; or ``(loss, {"overflow",
     "spread"})``, as ``rollout_loss``) at each of ``values`` (ascending, at least 3): loss and
-    reverse-mode derivative in one batched call (``jax.vmap``; ``batch=False``: one value at a time,
-    for memory), and the landscape's own slope from the losses."""
+    derivative in one batched call (``jax.vmap``; ``batch=False``: one value at a time, for memory),
+    and the landscape's own slope from the losses. The derivative is reverse-mode, or with
+    ``gradient.smoothing`` the smoothed one (``value_and_grad``, the span the values' range)."""
     v = np.asarray(values, dtype=float)
     if v.ndim != 1 or len(v) < 3 or not np.all(np.diff(v) > 0):
         raise ValueError(f"landscape: values must be at least 3 ascending numbers, got {np.round(v, 6).tolist()}")
-    vg = jax.value_and_grad(f, has_aux=True)
+    vg = value_and_grad(f, gradient, span=v[-1] - v[0])
     t0 = time.perf_counter()
     x = jnp.asarray(v, dtype=jnp.result_type(float))
     if batch:
@@ -339,7 +415,9 @@ def landscape_of(f: Callable, values, name: str = "theta", batch: bool = True) -
     loss, grad = np.asarray(loss, float), np.asarray(grad, float)
     over = np.asarray(over).reshape(len(v), -1).any(axis=1)
     slope = np.gradient(loss, v, edge_order=2)  # central inside, one-sided at the ends; second order, uneven spacing allowed
-    return Landscape(name, v, loss, grad, slope, over, time.perf_counter() - t0, spread)
+    smooth = gradient is not None and gradient.smoothing is not None
+    return Landscape(name, v, loss, grad, slope, over, time.perf_counter() - t0, spread,
+                     "smoothed" if smooth else "reverse-mode", gradient.smoothing * (v[-1] - v[0]) if smooth else None)
 
 
 def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps: int, chunk: int | None = None,
@@ -351,7 +429,7 @@ def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps
     state = solver.reallocate(state if state is not None else solver.init(params), params, extra_capacity=extra_capacity)
     dtype = jnp.asarray(get_param(params, name)).dtype
     g = rollout_loss(solver, loss, state, n_steps, chunk, gradient)
-    return landscape_of(lambda theta: g(set_param(params, name, theta.astype(dtype))), values, name, batch)
+    return landscape_of(lambda theta: g(set_param(params, name, theta.astype(dtype))), values, name, batch, gradient)
 
 
 def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_steps: int, chunk: int | None = None,
@@ -367,7 +445,9 @@ def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_s
                          gradient=gradient)
         lines += [f"{name}: {k} values in [{lo:g}, {hi:g}], {land.wall_time:.0f} s ({'one batched call' if batch else 'one at a time'}, "
                   f"compilation included{'; ' + describe(gradient) if gradient is not None else ''}); gradient within "
-                  f"{100 * tol:g} % of the landscape's slope at {int(land.agrees(tol).sum())} of {k}", "", land.table(tol), ""]
+                  f"{100 * tol:g} % of the landscape's slope at {int(land.agrees(tol).sum())} of {k}"
+                  + (f", of its trend at {int(land.agrees(tol, 'trend').sum())} of {k}" if land.width is not None else ""),
+                  "", land.table(tol), ""]
         if report is not None:
             report("\n".join(lines[-4:]), land)
         if path is not None:
@@ -379,6 +459,9 @@ def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_s
 
 def describe(gradient: Gradient) -> str:
     """One phrase for a summary line: how the derivative was taken."""
+    if gradient.smoothing is not None:
+        return (f"derivative smoothed over {gradient.smoothing:g} of the span ({gradient.samples} + 1 forward runs, "
+                "least-squares slope)")
     parts = [f"mean of {gradient.ensemble} starts jittered by up to {gradient.jitter:g} dx" if gradient.ensemble > 1 else "one run"]
     parts.append(f"backpropagation truncated to windows of {gradient.window} steps" if gradient.window else "full backpropagation")
     return ", ".join(parts)

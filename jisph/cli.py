@@ -4,7 +4,7 @@
     jisph scenes
     jisph plot DIR [--data DATA_DIR]
     jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--landscape K]
-                    [--ensemble K] [--backprop-window T] [--out DIR]
+                    [--smoothing S [--samples M]] [--ensemble K] [--backprop-window T] [--out DIR]
 
 ``run`` takes a scene file (see jisph.scenefile for the format) or a bare scene name, writes run.h5,
 run.xdmf (ParaView), sensors.csv and scene.toml into DIR (default runs/<name>-<timestamp>) and prints
@@ -16,9 +16,10 @@ SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes 
 calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png. With
 ``--landscape K`` it first writes landscape.md: per fitted parameter, the loss at K values across its
 bounds, the reverse-mode derivative and the landscape's own slope (``jisph.calibrate.landscape``).
-``--ensemble K`` and ``--backprop-window T`` take the loss and its derivative as the mean over K
-jittered starts and through windows of T only (``jisph.calibrate.Gradient``), for the landscape and
-the fit alike.
+``--smoothing S`` takes the derivative smoothed over S of each parameter's span from M + 1 forward
+runs (the one that follows the loss through an impact); ``--ensemble K`` and ``--backprop-window T``
+take the loss and its derivative as the mean over K jittered starts and through windows of T only
+(``jisph.calibrate.Gradient``), for the landscape and the fit alike.
 """
 from __future__ import annotations
 
@@ -100,6 +101,10 @@ def _parser():
     c.add_argument("--backprop-window", type=float, default=None, metavar="T",
                    help="truncated backpropagation: derivatives through windows of T (units of the time scale) only; "
                    "the run is lengthened by less than a step per window to whole windows")
+    c.add_argument("--smoothing", type=float, default=None, metavar="S",
+                   help="the derivative smoothed over S of each parameter's span (0 < S <= 0.5): the least-squares slope through "
+                   "the loss at the parameters and --samples moved points, forward runs only (jisph.calibrate.Gradient)")
+    c.add_argument("--samples", type=int, default=8, help="--smoothing: moved points, an even number (pairs of opposite moves)")
     c.add_argument("--out", metavar="DIR", default=None, help="output directory (default runs/calibrate-<timestamp>)")
     c.add_argument("--quiet", action="store_true")
     return ap
@@ -139,7 +144,8 @@ def cmd_calibrate(a):
                                 ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
             if not (ok and np.isfinite(v)):
                 raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
-        cal.check_gradient_options(a.ensemble, a.jitter, names=("--ensemble", "--jitter", "--backprop-window"))
+        cal.check_gradient_options(a.ensemble, a.jitter, None if a.backprop_window is None else 1, a.smoothing, a.samples,
+                                   names=("--ensemble", "--jitter", "--backprop-window", "--smoothing", "--samples"))
         if a.landscape != 0 and a.landscape < 3:  # the slope needs three losses
             raise ValueError(f"--landscape must be 0 (none) or at least 3 values, got {a.landscape}")
         if (a.landscape_only or a.landscape_serial) and not a.landscape:
@@ -157,7 +163,7 @@ def cmd_calibrate(a):
             if not (np.isfinite(a.backprop_window) and a.backprop_window > 0):
                 raise ValueError(f"--backprop-window must be a finite time > 0 (units of the time scale), got {a.backprop_window}")
             window, n_steps = cal.whole_windows(n_steps, int(round(a.backprop_window * T / solver.dt)))
-        gradient = cal.Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window)
+        gradient = cal.Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window, smoothing=a.smoothing, samples=a.samples)
         chunk = cal.checkpoint_chunk(n_steps, within=window)
         if a.width * T > spec.end_time or a.max_shift * T > spec.end_time:  # --width 1e9 tried to allocate 3 TiB
             raise ValueError(f"--width {a.width:g} and --max-shift {a.max_shift:g} (units of the time scale, "

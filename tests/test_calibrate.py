@@ -272,7 +272,7 @@ def test_the_landscape_reports_the_ensemble_spread():
     land = landscape(solver, params(1.3, 1.2), loss, "h_over_dx", np.linspace(1.0, 1.6, 4), 10,
                      gradient=Gradient(ensemble=3, jitter=0.05))
     assert land.spread.shape == (4,) and np.all(land.spread > 0)
-    assert "ensemble spread" in land.table()
+    assert "loss noise" in land.table()
 
 
 def test_whole_windows_lengthen_the_run_by_less_than_a_step_per_window():
@@ -283,3 +283,81 @@ def test_whole_windows_lengthen_the_run_by_less_than_a_step_per_window():
         count = steps // w
         assert steps % w == 0 and n <= steps < n + count, (n, target, w, steps)
     assert whole_windows(462, 115) == (116, 464)  # not 575 steps: 5 windows of 115
+
+
+def test_the_smoothed_derivative_is_exact_on_a_quadratic_and_follows_the_trend_through_a_ripple(x64):
+    """Gradient(smoothing=s): the least-squares slope through the loss at theta and at theta + s span e_i,
+    e_i in opposite pairs. On a quadratic the pairs cancel the curvature, so the slope is the exact
+    gradient; on a parabola with a fine ripple (the loss through an impact, in miniature) it is the
+    parabola's within a few per cent where the reverse-mode derivative is the ripple's, and its
+    residual RMS measures the ripple (amplitude a: RMS a / sqrt(2))."""
+    from jisph.calibrate import Gradient, landscape_of, value_and_grad
+
+    hess = jnp.asarray([[3.0, 1.0], [1.0, 2.0]])
+    quad = lambda th: (0.5 * th @ hess @ th + jnp.asarray([1.0, -2.0]) @ th, jnp.zeros((), bool))  # noqa: E731
+    th = jnp.asarray([0.3, -0.7])
+    for samples in (2, 8):
+        (val, over), g = value_and_grad(quad, Gradient(smoothing=0.2, samples=samples))(th)
+        np.testing.assert_allclose(float(val), float(quad(th)[0]), rtol=1e-14)
+        if samples > 2:  # two moves along one direction do not span two parameters
+            np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(lambda t: quad(t)[0])(th)), rtol=1e-10)
+
+    a = 1e-3
+    rough = lambda t: (t**2 + a * jnp.sin(2000.0 * t), {"overflow": t > 1.45, "spread": jnp.zeros(())})  # noqa: E731
+    values = np.linspace(0.5, 1.5, 15)
+    smoothed = landscape_of(rough, values, gradient=Gradient(smoothing=0.05, samples=32, seed=2))
+    plain = landscape_of(rough, values)
+    assert np.mean(plain.agrees(0.2)) < 0.5
+    np.testing.assert_allclose(smoothed.grad, 2 * values, rtol=0.05)
+    # a point whose own run or any of its moved runs overflowed (theta > 1.45) is flagged and never counted
+    reach = 0.05 * np.abs(Gradient(smoothing=0.05, samples=32, seed=2).directions(1)).max()
+    assert smoothed.overflow[values > 1.45].all() and not smoothed.overflow[values + reach < 1.45].any()
+    assert smoothed.agrees(0.2)[~smoothed.overflow].all() and smoothed.overflow.sum() < 4
+    # the residual is the ripple and the curvature over the moves; on a line, the ripple alone
+    line = landscape_of(lambda t: (2 * t + a * jnp.sin(2000.0 * t), {"overflow": t > 9, "spread": jnp.zeros(())}), values,
+                        gradient=Gradient(smoothing=0.05, samples=32, seed=2))
+    np.testing.assert_allclose(line.spread, a / np.sqrt(2), rtol=0.3)
+    assert np.all(smoothed.spread > line.spread)
+    assert "loss noise" in smoothed.table()
+
+
+def test_the_fit_follows_the_smoothed_derivative_through_a_ripple():
+    """calibrate with Gradient(smoothing=...) on the stand-in model whose loss carries a ripple of
+    1 % of its start value at 1/400 of the span: the smoothed fit reaches the truth's neighbourhood."""
+    solver = toy_solver()
+    base = target_loss(solver, params(1.3, 0.8), 40)
+    l0 = float(base(_sensors(solver, params(1.55, 1.2), 40)))
+    loss = lambda diag: base(diag) + 0.01 * l0 * jnp.sin(2500.0 * diag.sensors[-1, 0])  # noqa: E731
+    fit = {"h_over_dx": (1.0, 1.6), "marker_scale": (0.5, 1.5)}
+    res = calibrate(solver, params(1.55, 1.2), loss, fit, n_steps=40, optimizer=optax.adam(0.05), iterations=150,
+                    gradient=jisph.calibrate.Gradient(smoothing=0.05, samples=8))
+    assert res.status == "done"
+    np.testing.assert_allclose([res.params[-1]["h_over_dx"], res.params[-1]["marker_scale"]], [1.3, 0.8], rtol=0.05)
+
+
+def test_the_smoothing_options_are_checked():
+    from jisph.calibrate import Gradient
+
+    for bad, msg in ((dict(smoothing=0.0), "smoothing must be in"), (dict(smoothing=0.6), "smoothing must be in"),
+                     (dict(smoothing=0.1, samples=3), "samples must be an even integer"),
+                     (dict(smoothing=0.1, ensemble=2), "takes no derivative through the run"),
+                     (dict(smoothing=0.1, window=10), "takes no derivative through the run")):
+        with pytest.raises(ValueError, match=msg):
+            Gradient(**bad)
+
+
+def test_the_landscape_trend_is_the_slope_at_the_smoothing_scale():
+    """Landscape.trend: the Gaussian-weighted least-squares slope of the landscape's own losses. On a
+    parabola with a ripple sampled densely it is the parabola's slope where the central differences
+    of neighbouring losses are the ripple's."""
+    from jisph.calibrate import Gradient, landscape_of
+
+    values = np.linspace(0.5, 1.5, 61)
+    rough = lambda t: (t**2 + 2e-2 * jnp.sin(2000.0 * t), jnp.zeros((), bool))  # noqa: E731
+    land = landscape_of(rough, values, gradient=Gradient(smoothing=0.05, samples=16))
+    assert land.width == pytest.approx(0.05)
+    inner = (values > 0.6) & (values < 1.4)  # the one-sided ends of a Gaussian window are biased by the curvature
+    np.testing.assert_allclose(land.trend[inner], 2 * values[inner], rtol=0.05)
+    assert np.mean(land.agrees(0.2)[inner]) < 0.5 and land.agrees(0.2, "trend")[inner].all()
+    assert "landscape trend (width 0.05)" in land.table()
+    assert landscape_of(rough, values).trend is None

@@ -240,7 +240,9 @@ def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys
              (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window"),
              (["--landscape", "2"], "at least 3 values"), (["--landscape-only"], "go with --landscape K"),
              (["--ensemble", "0"], "--ensemble must be an integer >= 1"), (["--jitter", "0.5"], "--jitter must be in (0, 0.1]"),
-             (["--backprop-window", "-1"], "--backprop-window must be a finite time > 0")]
+             (["--backprop-window", "-1"], "--backprop-window must be a finite time > 0"),
+             (["--smoothing", "0.7"], "--smoothing must be in (0, 0.5]"), (["--smoothing", "0.1", "--samples", "5"], "--samples must be an even"),
+             (["--smoothing", "0.1", "--ensemble", "2"], "--smoothing takes no derivative through the run")]
     for extra, msg in cases:
         assert main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, *extra, "--quiet"]) == 2
         assert msg in capsys.readouterr().err
