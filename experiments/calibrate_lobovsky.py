@@ -43,7 +43,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jisph  # noqa: E402
 from jisph import traces  # noqa: E402
 from jisph.calibrate import (Gradient, calibrate, check_bounds, checkpoint_chunk, describe, load_sensor_data, rollout_loss,  # noqa: E402
-                             sensor_loss, sensor_series, set_param, whole_windows)
+                             sensor_loss, sensor_series, set_param)
 from jisph.calibrate import landscapes as calibration_landscapes  # noqa: E402
 from jisph.plotting import plot_calibration  # noqa: E402
 from jisph.reference import default_data_dir  # noqa: E402
@@ -62,7 +62,7 @@ def landscapes(solver, params, loss, n, bounds, k, out, batch=True, gradient=Non
         print(text, flush=True)
         plot_landscape(land, os.path.join(out, f"landscape_{land.name}.png"))
 
-    calibration_landscapes(solver, params, loss, bounds, k, n, chunk=checkpoint_chunk(n, within=gradient.window),
+    calibration_landscapes(solver, params, loss, bounds, k, n, chunk=checkpoint_chunk(n),
                            batch=batch, path=os.path.join(out, "landscape.md"), report=report, gradient=gradient)
 
 
@@ -108,11 +108,6 @@ def main():
                     choices=["h_over_dx", "marker_scale", "relaxation_time"], help="the parameters to run it along")
     ap.add_argument("--landscape-serial", action="store_true", help="one value at a time (memory), not one batched call")
     ap.add_argument("--tau-bounds", type=float, nargs=2, default=(0.005, 0.05), help="relaxation time (s), landscape only")
-    ap.add_argument("--ensemble", type=int, default=1, metavar="K",
-                    help="loss and derivative as the mean over K starts, K - 1 jittered by up to --jitter dx (jisph.calibrate.Gradient)")
-    ap.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest initial move (spacings)")
-    ap.add_argument("--backprop-window", type=float, default=None, metavar="T",
-                    help="truncated backpropagation over windows of about T (t*); the run grows by under a step per window")
     ap.add_argument("--smoothing", type=float, default=None, metavar="S",
                     help="the derivative smoothed over S of each parameter's span: least-squares slope through the loss at the "
                     "parameters and --samples moved points, forward runs only (jisph.calibrate.Gradient)")
@@ -132,10 +127,7 @@ def main():
     solver = jisph.make_solver(scene, jisph.Config(h_over_dx_max=a.h_bounds[1]), params)
     T, P = scene.info["time_scale"], scene.info["pressure_scale"]
     n = int(math.ceil(a.t_end * T / solver.dt))
-    window = None
-    if a.backprop_window is not None:
-        window, n = whole_windows(n, round(a.backprop_window * T / solver.dt))
-    gradient = Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window, smoothing=a.smoothing, samples=a.samples)
+    gradient = Gradient(smoothing=a.smoothing, samples=a.samples)
     data = load_sensor_data([a.data or default_data_dir()], scene)
     unknown = [s for s in a.fit_sensors if s not in data]
     if unknown:
@@ -162,7 +154,7 @@ def main():
     print(f"2-D Lobovsky H = 0.3 m, dx = {a.dx} m: {scene.n_fluid} fluid + {len(solver.walls.x)} wall particles, "
           f"{n} steps to t* {a.t_end}; fitting {list(fit)} to {a.fit_sensors} ({a.loss} loss), adam lr {a.lr}", flush=True)
     t0 = time.perf_counter()
-    res = calibrate(solver, params, loss, fit, n, optax.adam(a.lr), a.iterations, chunk=checkpoint_chunk(n, within=window),
+    res = calibrate(solver, params, loss, fit, n, optax.adam(a.lr), a.iterations, chunk=checkpoint_chunk(n),
                     gradient=gradient,
                     progress=lambda k, l, p, g: print(f"  {k:3d} loss {l:.4g}  " + "  ".join(
                         f"{n_} {v:.4f} (grad {g[n_]:+.3g})" for n_, v in p.items()) + f"  [{time.perf_counter() - t0:.0f} s]",

@@ -7,8 +7,8 @@ inside its bounds. The optimiser works on the normalised coordinates z = (theta 
 [0, 1] (so one learning rate suits parameters of any unit) and z is clipped into [0, 1] after each
 update. Every iteration is one forward run and its reverse-mode gradient (``jisph.rollout``, the
 pressure solves differentiated implicitly, memory bounded by ``chunk``). ``Gradient`` says how the
-derivative is taken where the plain one does not describe the loss (through an impact): the mean over
-an ensemble of jittered starts, truncated backpropagation over windows, or both.
+derivative is taken: the plain reverse-mode one, or where that does not describe the loss (through an
+impact) the loss's slope smoothed at the fit's own scale, from forward runs.
 
 Returns a ``Calibration``: per iteration the loss, the parameters and d(loss)/d(parameter) in the
 parameters' own units. An iteration whose loss or gradient is not finite, whose neighbour list
@@ -115,89 +115,51 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
     return out
 
 
-def check_gradient_options(ensemble, jitter, window=None, smoothing=None, samples=8,
-                           names=("Gradient: ensemble", "Gradient: jitter", "Gradient: window", "Gradient: smoothing",
-                                  "Gradient: samples")):
+def check_gradient_options(smoothing=None, samples=8, names=("Gradient: smoothing", "Gradient: samples")):
     """``Gradient``'s ranges, with the options named as the caller names them (``jisph calibrate``: its flags)."""
-    if not (isinstance(ensemble, int) and ensemble >= 1):
-        raise ValueError(f"{names[0]} must be an integer >= 1 (starts), got {ensemble!r}")
-    if not (np.isfinite(jitter) and 0 < jitter <= 0.1):
-        raise ValueError(f"{names[1]} must be in (0, 0.1] spacings, got {jitter!r}")
-    if window is not None and not (isinstance(window, int) and window >= 1):
-        raise ValueError(f"{names[2]} must be None or a number of steps >= 1, got {window!r}")
-    if smoothing is None:
-        return
-    if not (np.isfinite(smoothing) and 0 < smoothing <= 0.5):
-        raise ValueError(f"{names[3]} must be in (0, 0.5] (a fraction of each parameter's span), got {smoothing!r}")
+    if smoothing is not None and not (np.isfinite(smoothing) and 0 < smoothing <= 0.5):
+        raise ValueError(f"{names[0]} must be in (0, 0.5] (a fraction of each parameter's span), got {smoothing!r}")
     if not (isinstance(samples, int) and samples >= 2 and samples % 2 == 0):
-        raise ValueError(f"{names[4]} must be an even integer >= 2 (pairs of opposite moves), got {samples!r}")
-    if ensemble > 1 or window is not None:
-        raise ValueError(f"{names[3]} takes no derivative through the run: {names[0]} and {names[2]} do not apply to it")
+        raise ValueError(f"{names[1]} must be an even integer >= 2 (pairs of opposite moves), got {samples!r}")
 
 
 @dataclass(frozen=True)
 class Gradient:
-    """How the loss of a rollout and its derivative are taken (``calibrate``, ``landscape``).
+    """How the derivative of a rollout's loss is taken (``calibrate``, ``landscape``).
 
-    ``smoothing``: the derivative of the loss smoothed at the fit's own scale, zeroth order (no
-    backpropagation): the slope of the least-squares line (plane) through the loss at the parameters
-    and at ``samples`` points moved by ``smoothing`` times each parameter's span (``calibrate``: its
-    bounds; ``landscape``: the range of its values) along standard-normal directions in opposite pairs,
-    fixed by ``seed``. Those runs go side by side (``jax.vmap``, forward only); the fit's residual RMS is
-    the loss's roughness at that scale. Through an impact the loss varies on scales far below any
-    step a fit takes, and there the local derivative describes that roughness, not the trend.
-    ``ensemble``: K starts, the given state and K - 1 copies with each fluid position moved by up to
-    ``jitter`` dx (uniform per axis, from ``seed``), run side by side (K times the memory); the loss is
-    their mean, its derivative the mean derivative and their standard deviation the loss's own noise
-    level. ``window``: truncated backpropagation over windows of that many steps (``rollout``; None:
-    through the whole run). The default is the plain derivative of one run.
+    Default (``smoothing=None``): reverse mode through the whole run. ``smoothing``: the derivative
+    of the loss smoothed at the fit's own scale, zeroth order (no backpropagation): the slope of the
+    least-squares line (plane) through the loss at the parameters and at ``samples`` points moved by
+    ``smoothing`` times each parameter's span (``calibrate``: its bounds; ``landscape``: the range of
+    its values) along standard-normal directions in opposite pairs, fixed by ``seed``. Those runs go
+    side by side (``jax.vmap``, forward only: memory ``samples`` + 1 states, no tape); the fit's
+    residual RMS is the loss's roughness (and curvature) at that scale. Through an impact the loss
+    varies on scales far below any step a fit takes, and there the reverse-mode derivative describes
+    that roughness, not the trend (docs/results.md, "Gradients and calibration": the ensembles of
+    jittered starts and truncated backpropagation measured there did not remedy it).
     """
 
-    ensemble: int = 1
-    jitter: float = 1e-4
-    window: int | None = None
-    seed: int = 1
     smoothing: float | None = None
     samples: int = 8
+    seed: int = 1
 
     def __post_init__(self):
-        check_gradient_options(self.ensemble, self.jitter, self.window, self.smoothing, self.samples)
+        check_gradient_options(self.smoothing, self.samples)
 
     def directions(self, n: int) -> np.ndarray:
         """(samples, n) standard-normal moves in opposite pairs (``smoothing``), from ``seed``."""
         e = np.random.default_rng(self.seed).standard_normal((self.samples // 2, n))
         return np.concatenate([e, -e])
 
-    def starts(self, solver, state):
-        """The ensemble's start states, stacked on a leading axis of length ``ensemble``. The moves are far
-        inside the neighbour list's skin, so the list built for ``state`` serves them all."""
-        rng = np.random.default_rng(self.seed)
-        x0 = np.asarray(state.x)
-        xs = [x0] + [x0 + self.jitter * solver.scene.dx * rng.uniform(-1.0, 1.0, x0.shape) for _ in range(self.ensemble - 1)]
-        stacked = jax.tree_util.tree_map(lambda a: jnp.stack([a] * self.ensemble), state)
-        return stacked.replace(x=jnp.asarray(np.stack(xs), dtype=state.x.dtype))
 
-
-def rollout_loss(solver, loss: Callable, state, n_steps: int, chunk: int | None = None, gradient: Gradient | None = None):
+def rollout_loss(solver, loss: Callable, state, n_steps: int, chunk: int | None = None):
     """``g(params) -> (loss, {"overflow", "spread"})``: ``loss(diagnostics)`` of a rollout of ``n_steps``
-    from ``state``, taken as ``gradient`` says (default one run, the plain derivative); "spread" is the
-    ensemble's standard deviation of the loss (0 for one run)."""
-    gradient = gradient or Gradient()
-
-    def one(st, prm):
-        _, diag = rollout(solver.step, st, prm, n_steps, chunk, gradient.window)
-        return loss(diag), jnp.any(diag.overflow)
-
-    if gradient.ensemble == 1:
-        def g(prm):
-            val, over = one(state, prm)
-            return val, {"overflow": over, "spread": jnp.zeros_like(val)}
-        return g
-    starts = gradient.starts(solver, state)
+    from ``state``; "spread" is 0 here (``value_and_grad`` with smoothing fills it in)."""
 
     def g(prm):
-        vals, over = jax.vmap(one, in_axes=(0, None))(starts, prm)
-        return jnp.mean(vals), {"overflow": jnp.any(over), "spread": jnp.std(vals)}
+        _, diag = rollout(solver.step, state, prm, n_steps, chunk)
+        val = loss(diag)
+        return val, {"overflow": jnp.any(diag.overflow), "spread": jnp.zeros_like(val)}
 
     return g
 
@@ -235,7 +197,7 @@ def make_objective(solver, params: Params, loss: Callable, names, bounds, n_step
     """``f(z) -> (loss, overflow)`` with z the normalised parameters (jit this)."""
     lo = jnp.asarray([bounds[n][0] for n in names])
     span = jnp.asarray([bounds[n][1] - bounds[n][0] for n in names])
-    g = rollout_loss(solver, loss, state, n_steps, chunk, gradient)
+    g = rollout_loss(solver, loss, state, n_steps, chunk)
 
     def f(z):
         theta = lo + span * jnp.clip(z, 0.0, 1.0)  # a line search may try points outside
@@ -267,8 +229,8 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
     ``solver.init``). ``optimizer``: an optax GradientTransformation (default adam(0.05) on the
     normalised coordinates); ``optax.lbfgs()`` (with its line search: more loss evaluations per
     iteration, far fewer iterations on an ill-conditioned valley) works too. ``progress(k, loss, params, grads)`` is called after each iteration.
-    ``gradient``: how the loss and its derivative are taken (``Gradient``: an ensemble of jittered
-    starts, truncated backpropagation; default the plain derivative of one run)."""
+    ``gradient``: how the derivative is taken (``Gradient``: default reverse mode; with smoothing the
+    loss's slope at the fit's scale, from forward runs)."""
     import optax
 
     bounds = check_bounds(params, fit, getattr(getattr(solver, "config", None), "h_over_dx_max", None))
@@ -347,7 +309,7 @@ class Landscape:
     slope: np.ndarray
     overflow: np.ndarray  # the neighbour list overflowed in that run (its loss is not the scene's)
     wall_time: float = 0.0
-    spread: np.ndarray | None = None  # the loss's noise: an ensemble's standard deviation, a smoothed fit's residual RMS
+    spread: np.ndarray | None = None  # the loss's noise at the smoothing's scale: the smoothed fit's residual RMS
     derivative: str = "reverse-mode"  # or "smoothed" (Gradient.smoothing)
     width: float | None = None  # the smoothing's scale in the parameter's units (Gradient.smoothing)
 
@@ -428,7 +390,7 @@ def landscape(solver, params: Params, loss: Callable, name: str, values, n_steps
     parameter (``Landscape.agrees``)."""
     state = solver.reallocate(state if state is not None else solver.init(params), params, extra_capacity=extra_capacity)
     dtype = jnp.asarray(get_param(params, name)).dtype
-    g = rollout_loss(solver, loss, state, n_steps, chunk, gradient)
+    g = rollout_loss(solver, loss, state, n_steps, chunk)
     return landscape_of(lambda theta: g(set_param(params, name, theta.astype(dtype))), values, name, batch, gradient)
 
 
@@ -459,12 +421,9 @@ def landscapes(solver, params: Params, loss: Callable, bounds: dict, k: int, n_s
 
 def describe(gradient: Gradient) -> str:
     """One phrase for a summary line: how the derivative was taken."""
-    if gradient.smoothing is not None:
-        return (f"derivative smoothed over {gradient.smoothing:g} of the span ({gradient.samples} + 1 forward runs, "
-                "least-squares slope)")
-    parts = [f"mean of {gradient.ensemble} starts jittered by up to {gradient.jitter:g} dx" if gradient.ensemble > 1 else "one run"]
-    parts.append(f"backpropagation truncated to windows of {gradient.window} steps" if gradient.window else "full backpropagation")
-    return ", ".join(parts)
+    if gradient.smoothing is None:
+        return "reverse mode through the whole run"
+    return f"derivative smoothed over {gradient.smoothing:g} of the span ({gradient.samples} + 1 forward runs, least-squares slope)"
 
 
 # ------------------------------------------------------------------------------------ data and scene files
@@ -554,22 +513,10 @@ def sensor_series(solver, params, n_steps: int, state=None, extra_capacity: int 
     return (np.arange(len(s)) + 1) * solver.dt, s
 
 
-def whole_windows(n_steps: int, target: int) -> tuple[int, int]:
-    """(window, steps): windows of about ``target`` steps (``Gradient.window``) that make up a run of
-    at least ``n_steps``: as many windows as fit best, each ceil(n_steps / count) steps, so the run
-    grows by fewer steps than there are windows (rounding the run up to a multiple of ``target`` could
-    add most of a window and move the loss's end)."""
-    count = max(1, round(n_steps / max(1, target)))
-    window = -(-n_steps // count)
-    return window, window * count
-
-
-def checkpoint_chunk(n_steps, within: int | None = None):
-    """A divisor of n_steps (of ``within``, a window of the run, if given) near sqrt(n_steps)
-    (checkpointed chunks: memory ~ n/c + c states)."""
-    m = within or n_steps
+def checkpoint_chunk(n_steps):
+    """A divisor of n_steps near sqrt(n_steps) (checkpointed chunks: memory ~ n/c + c states)."""
     best = 1
-    for c in range(1, m + 1):
-        if m % c == 0 and abs(c - n_steps**0.5) < abs(best - n_steps**0.5):
+    for c in range(1, n_steps + 1):
+        if n_steps % c == 0 and abs(c - n_steps**0.5) < abs(best - n_steps**0.5):
             best = c
     return best

@@ -4,7 +4,7 @@
     jisph scenes
     jisph plot DIR [--data DATA_DIR]
     jisph calibrate SCENE_FILE DATA... [--fit PATH=LO:HI ...] [--loss KIND] [--iterations N] [--landscape K]
-                    [--smoothing S [--samples M]] [--ensemble K] [--backprop-window T] [--out DIR]
+                    [--smoothing S [--samples M]] [--out DIR]
 
 ``run`` takes a scene file (see jisph.scenefile for the format) or a bare scene name, writes run.h5,
 run.xdmf (ParaView), sensors.csv and scene.toml into DIR (default runs/<name>-<timestamp>) and prints
@@ -16,10 +16,9 @@ SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes 
 calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png. With
 ``--landscape K`` it first writes landscape.md: per fitted parameter, the loss at K values across its
 bounds, the reverse-mode derivative and the landscape's own slope (``jisph.calibrate.landscape``).
-``--smoothing S`` takes the derivative smoothed over S of each parameter's span from M + 1 forward
-runs (the one that follows the loss through an impact); ``--ensemble K`` and ``--backprop-window T``
-take the loss and its derivative as the mean over K jittered starts and through windows of T only
-(``jisph.calibrate.Gradient``), for the landscape and the fit alike.
+``--smoothing S`` takes the derivative as the loss's slope smoothed over S of each parameter's span,
+from M + 1 forward runs (``jisph.calibrate.Gradient``: the one that follows the loss through an
+impact), for the landscape and the fit alike.
 """
 from __future__ import annotations
 
@@ -80,7 +79,7 @@ def _parser():
     c.add_argument("--set", dest="overrides", metavar="KEY=VALUE", nargs="+", action="extend", default=[],
                    help="override a key of the scene file (end_time sets the simulated window)")
     c.add_argument("--loss", choices=["smoothed", "shift", "impact"], default="smoothed")
-    c.add_argument("--width", type=float, default=0.02, help="smoothing (units of the scene's time scale)")
+    c.add_argument("--width", type=float, default=0.02, help="'smoothed' and 'shift' losses: the traces' Gaussian width (units of the scene's time scale)")
     c.add_argument("--max-shift", type=float, default=0.1, help="'shift' loss: largest time shift")
     c.add_argument("--window", metavar="SENSOR=T0:T1", nargs="+", action="extend", default=[],
                    help="'impact' loss: an impact window per sensor (units of the time scale)")
@@ -89,18 +88,11 @@ def _parser():
     c.add_argument("--lr", type=float, default=0.05, help="adam learning rate on the normalised parameters")
     c.add_argument("--iterations", type=int, default=20)
     c.add_argument("--landscape", type=int, default=0, metavar="K",
-                   help="before the fit: the loss at K values across each fitted parameter's bounds, its reverse-mode "
-                   "derivative against the landscape's own slope (landscape.md; see whether the gradient can be trusted)")
+                   help="before the fit: the loss at K values across each fitted parameter's bounds, its derivative "
+                   "(reverse mode, or --smoothing's) against the landscape's own slope (landscape.md; see whether the gradient can be trusted)")
     c.add_argument("--landscape-only", action="store_true", help="stop after the landscape (no fit)")
     c.add_argument("--landscape-serial", action="store_true", help="the landscape one value at a time (memory), "
                    "not one batched call")
-    c.add_argument("--ensemble", type=int, default=1, metavar="K",
-                   help="the loss and its derivative as the mean over K starts, K - 1 of them jittered (jisph.calibrate.Gradient; "
-                   "K times the memory); the landscape then shows the loss's spread over them")
-    c.add_argument("--jitter", type=float, default=1e-4, help="--ensemble: largest move of a start's positions (spacings)")
-    c.add_argument("--backprop-window", type=float, default=None, metavar="T",
-                   help="truncated backpropagation: derivatives through windows of T (units of the time scale) only; "
-                   "the run is lengthened by less than a step per window to whole windows")
     c.add_argument("--smoothing", type=float, default=None, metavar="S",
                    help="the derivative smoothed over S of each parameter's span (0 < S <= 0.5): the least-squares slope through "
                    "the loss at the parameters and --samples moved points, forward runs only (jisph.calibrate.Gradient)")
@@ -144,8 +136,7 @@ def cmd_calibrate(a):
                                 ("--iterations", a.iterations, a.iterations >= 0, ">= 0")):
             if not (ok and np.isfinite(v)):
                 raise ValueError(f"{opt} must be a finite number {rng}, got {v}")
-        cal.check_gradient_options(a.ensemble, a.jitter, None if a.backprop_window is None else 1, a.smoothing, a.samples,
-                                   names=("--ensemble", "--jitter", "--backprop-window", "--smoothing", "--samples"))
+        cal.check_gradient_options(a.smoothing, a.samples, names=("--smoothing", "--samples"))
         if a.landscape != 0 and a.landscape < 3:  # the slope needs three losses
             raise ValueError(f"--landscape must be 0 (none) or at least 3 values, got {a.landscape}")
         if (a.landscape_only or a.landscape_serial) and not a.landscape:
@@ -158,13 +149,8 @@ def cmd_calibrate(a):
         cal.check_bounds(params, fit, spec.config.h_over_dx_max)
         n_steps = max(1, int(np.ceil(spec.end_time / solver.dt - 1e-9)))
         T, _ = cal.scales(spec.scene)
-        window = None
-        if a.backprop_window is not None:
-            if not (np.isfinite(a.backprop_window) and a.backprop_window > 0):
-                raise ValueError(f"--backprop-window must be a finite time > 0 (units of the time scale), got {a.backprop_window}")
-            window, n_steps = cal.whole_windows(n_steps, int(round(a.backprop_window * T / solver.dt)))
-        gradient = cal.Gradient(ensemble=a.ensemble, jitter=a.jitter, window=window, smoothing=a.smoothing, samples=a.samples)
-        chunk = cal.checkpoint_chunk(n_steps, within=window)
+        gradient = cal.Gradient(smoothing=a.smoothing, samples=a.samples)
+        chunk = cal.checkpoint_chunk(n_steps)
         if a.width * T > spec.end_time or a.max_shift * T > spec.end_time:  # --width 1e9 tried to allocate 3 TiB
             raise ValueError(f"--width {a.width:g} and --max-shift {a.max_shift:g} (units of the time scale, "
                              f"{T:.4g} s) must be shorter than the run, end_time / T = {spec.end_time / T:.4g}")

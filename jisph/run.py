@@ -85,8 +85,7 @@ def make_chunk(step: Callable, chunk: int):
     return run_chunk
 
 
-def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: int | None = None,
-            window: int | None = None):
+def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: int | None = None):
     """``n_steps`` of ``step`` under ``lax.scan``: pure, jittable and differentiable in ``params``.
 
     Derivatives (``jax.grad`` of any scalar of the result) go through every step: the pressure solve
@@ -97,27 +96,10 @@ def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: i
     grows like n_steps / chunk + chunk states instead of n_steps. No re-allocation happens here: give
     the state a neighbour list with room (``solver.reallocate(state, params, extra_capacity)``) and
     check ``Diagnostics.overflow``. Returns (final state, Diagnostics stacked over the steps).
-
-    ``window`` (a divisor of ``n_steps``, a multiple of ``chunk``): truncated backpropagation. The
-    state entering each window of that many steps is held fixed for derivatives
-    (``lax.stop_gradient``), so a derivative sums the parameters' effect within each window along the
-    trajectory and drops what they did to the state before it: a bounded, biased estimate where the
-    full derivative grows with the length of a chaotic run. The values are unchanged.
     """
 
     def one(s, _):
         return step(s, params)
-
-    if window is not None and window != n_steps:
-        if window < 1 or n_steps % window or (chunk is not None and window % chunk):
-            raise ValueError(f"rollout: window {window} must divide n_steps {n_steps}"
-                             + ("" if chunk is None else f" and be a multiple of chunk {chunk}"))
-
-        def run_window(s, _):
-            return rollout(step, jax.lax.stop_gradient(s), params, window, chunk)
-
-        out, diag = jax.lax.scan(run_window, state, None, length=n_steps // window)
-        return out, jax.tree_util.tree_map(lambda a: a.reshape((n_steps,) + a.shape[2:]), diag)
 
     if chunk is None:
         return jax.lax.scan(one, state, None, length=n_steps)

@@ -155,135 +155,7 @@ def test_the_landscape_flags_a_gradient_the_loss_does_not_follow():
         landscape_of(f, [1.0, 0.5, 2.0])
 
 
-# ------------------------------------------------------------------ the derivative's estimators (Gradient)
-
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["x"], meta_fields=[])
-@dataclasses.dataclass
-class ToyState:
-    x: object
-
-    def replace(self, **kw):
-        return dataclasses.replace(self, **kw)
-
-
-def nonlinear_toy():
-    """x' = x + 0.1 (a - b x) + 0.3 sin(3 x) (a = h_over_dx, b = marker_scale), three 'particles'; its
-    sensor is their mean. The sine makes the derivative depend on the start."""
-
-    def step(s, prm):
-        x = s.x + 0.1 * (prm.h_over_dx - prm.marker_scale * s.x) + 0.3 * jnp.sin(3.0 * s.x)
-        return ToyState(x), Diag(sensors=jnp.mean(x)[None], overflow=jnp.zeros((), bool))
-
-    return types.SimpleNamespace(step=step, scene=types.SimpleNamespace(dx=1.0),
-                                 init=lambda prm: ToyState(jnp.asarray([[0.2], [0.5], [0.9]])),
-                                 reallocate=lambda s, prm, extra_capacity=0: s)
-
-
-def _fd(f, a, eps=1e-6):
-    return (f(a + eps) - f(a - eps)) / (2 * eps)
-
-
-def test_the_windowed_derivative_is_the_derivative_with_each_window_restarted_from_the_run(x64):
-    """Truncated backpropagation (rollout's window) against central differences of its definition: the
-    same run, but each window of 6 steps started from where the unperturbed run was at its start, so a
-    change of the parameter acts inside each window only. With the window the whole run, the plain
-    derivative."""
-    from jisph.calibrate import Gradient, rollout_loss
-
-    solver, n, w = nonlinear_toy(), 24, 6
-    st = solver.init(None)
-    ref = jnp.linspace(0.0, 1.0, n)
-    loss = lambda diag: jnp.mean((diag.sensors[:, 0] - ref) ** 2)  # noqa: E731
-    prm = lambda a: params(a, 1.2)  # noqa: E731
-
-    def restarted(a):  # the definition, step by step in Python
-        base, x, out = st, st, []
-        for k in range(n):
-            if k % w == 0:
-                x = base
-            x, d = solver.step(x, prm(a))
-            base, _ = solver.step(base, prm(1.3))
-            out.append(d.sensors[0])
-        return float(jnp.mean((jnp.asarray(out) - ref) ** 2))
-
-    for chunk in (None, 3):
-        g = rollout_loss(solver, loss, st, n, chunk, Gradient(window=w))
-        val, grad = jax.value_and_grad(lambda a: g(prm(a))[0])(jnp.asarray(1.3))
-        np.testing.assert_allclose(float(val), restarted(1.3), rtol=1e-12)
-        np.testing.assert_allclose(float(grad), _fd(restarted, 1.3), rtol=1e-6)
-    full = rollout_loss(solver, loss, st, n, None, Gradient(window=n))
-    plain = rollout_loss(solver, loss, st, n)
-    d_full, d_plain = (jax.grad(lambda a, f=f: f(prm(a))[0])(jnp.asarray(1.3)) for f in (full, plain))
-    np.testing.assert_allclose(float(d_full), float(d_plain), rtol=1e-12)
-    assert abs(float(grad) - float(d_plain)) > 1e-3 * abs(float(d_plain))  # the truncation matters here
-    with pytest.raises(ValueError, match="window 5 must divide n_steps 24"):
-        rollout_loss(solver, loss, st, n, None, Gradient(window=5))(prm(1.3))
-    with pytest.raises(ValueError, match="multiple of chunk 4"):
-        rollout_loss(solver, loss, st, n, 4, Gradient(window=6))(prm(1.3))
-
-
-def test_the_ensemble_loss_is_the_mean_over_jittered_starts_and_its_derivative_the_mean_derivative(x64):
-    """Gradient(ensemble=K): the given start and K - 1 with positions moved by up to jitter dx; the loss
-    their mean (checked run by run), its spread their standard deviation, its derivative central
-    differences of that mean; windows and ensembles combine."""
-    from jisph.calibrate import Gradient, rollout_loss
-
-    solver, n = nonlinear_toy(), 20
-    st = solver.init(None)
-    loss = lambda diag: jnp.mean((diag.sensors[:, 0] - 0.5) ** 2)  # noqa: E731
-    grad = Gradient(ensemble=4, jitter=0.05, seed=3)
-    starts = grad.starts(solver, st)
-    assert starts.x.shape == (4, 3, 1)
-    np.testing.assert_array_equal(starts.x[0], st.x)  # the first start is the given one
-    moved = np.abs(np.asarray(starts.x[1:] - st.x[None]))
-    assert 0 < moved.max() <= 0.05 and np.all(moved > 0)
-
-    def by_hand(a, x0):
-        s, out = ToyState(x0), []
-        for _ in range(n):
-            s, d = solver.step(s, params(a, 1.2))
-            out.append(d.sensors[0])
-        return float(jnp.mean((jnp.asarray(out) - 0.5) ** 2))
-
-    each = [by_hand(1.3, starts.x[k]) for k in range(4)]
-    for window in (None, 5):
-        g = rollout_loss(solver, loss, st, n, None, Gradient(ensemble=4, jitter=0.05, seed=3, window=window))
-        (val, aux), d = jax.value_and_grad(lambda a: g(params(a, 1.2)), has_aux=True)(jnp.asarray(1.3))
-        if window is None:
-            np.testing.assert_allclose(float(val), np.mean(each), rtol=1e-12)
-            np.testing.assert_allclose(float(aux["spread"]), np.std(each), rtol=1e-10)
-            assert float(aux["spread"]) > 0 and not bool(aux["overflow"])
-            np.testing.assert_allclose(float(d), _fd(lambda a: float(g(params(a, 1.2))[0]), 1.3), rtol=1e-6)
-        else:  # the mean of the members' windowed derivatives
-            members = [rollout_loss(solver, loss, ToyState(starts.x[k]), n, None, Gradient(window=window)) for k in range(4)]
-            dk = [float(jax.grad(lambda a, f=f: f(params(a, 1.2))[0])(jnp.asarray(1.3))) for f in members]
-            np.testing.assert_allclose(float(d), np.mean(dk), rtol=1e-10)
-    with pytest.raises(ValueError, match="ensemble must be an integer >= 1"):
-        Gradient(ensemble=0)
-    with pytest.raises(ValueError, match="jitter must be in"):
-        Gradient(ensemble=2, jitter=0.5)
-
-
-def test_the_landscape_reports_the_ensemble_spread():
-    from jisph.calibrate import Gradient, landscape
-
-    solver = nonlinear_toy()
-    loss = lambda diag: jnp.mean((diag.sensors[:, 0] - 0.5) ** 2)  # noqa: E731
-    land = landscape(solver, params(1.3, 1.2), loss, "h_over_dx", np.linspace(1.0, 1.6, 4), 10,
-                     gradient=Gradient(ensemble=3, jitter=0.05))
-    assert land.spread.shape == (4,) and np.all(land.spread > 0)
-    assert "loss noise" in land.table()
-
-
-def test_whole_windows_lengthen_the_run_by_less_than_a_step_per_window():
-    from jisph.calibrate import whole_windows
-
-    for n, target in ((462, 29), (462, 115), (462, 1000), (10, 3), (1, 5), (97, 1)):
-        w, steps = whole_windows(n, target)
-        count = steps // w
-        assert steps % w == 0 and n <= steps < n + count, (n, target, w, steps)
-    assert whole_windows(462, 115) == (116, 464)  # not 575 steps: 5 windows of 115
-
+# ------------------------------------------------------------------ the smoothed derivative (Gradient)
 
 def test_the_smoothed_derivative_is_exact_on_a_quadratic_and_follows_the_trend_through_a_ripple(x64):
     """Gradient(smoothing=s): the least-squares slope through the loss at theta and at theta + s span e_i,
@@ -340,10 +212,10 @@ def test_the_smoothing_options_are_checked():
 
     for bad, msg in ((dict(smoothing=0.0), "smoothing must be in"), (dict(smoothing=0.6), "smoothing must be in"),
                      (dict(smoothing=0.1, samples=3), "samples must be an even integer"),
-                     (dict(smoothing=0.1, ensemble=2), "takes no derivative through the run"),
-                     (dict(smoothing=0.1, window=10), "takes no derivative through the run")):
+                     (dict(smoothing=0.1, samples=0), "samples must be an even integer")):
         with pytest.raises(ValueError, match=msg):
             Gradient(**bad)
+    assert Gradient().smoothing is None  # the default: reverse mode
 
 
 def test_the_landscape_trend_is_the_slope_at_the_smoothing_scale():

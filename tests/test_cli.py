@@ -225,12 +225,11 @@ def test_calibrate_fits_writes_history_and_a_loadable_fitted_scene_file(tmp_path
     assert rc == 0 and not os.path.exists(os.path.join(land, "fitted.toml"))
     text = open(os.path.join(land, "landscape.md")).read()
     assert "h_over_dx: 3 values in [1.1, 1.5]" in text and text.count("\n| 1.") == 3
-    # the same with an ensemble of 2 starts and truncated backpropagation: the spread column, the estimator named
+    # the same with the smoothed derivative: the loss-noise and trend columns, the estimator named
     rc = main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, "--fit", "h_over_dx=1.1:1.5",
-               "--landscape", "3", "--landscape-only", "--ensemble", "2", "--jitter", "0.01", "--backprop-window", "0.02",
-               "--out", land + "2", "--quiet"])
+               "--landscape", "3", "--landscape-only", "--smoothing", "0.1", "--samples", "2", "--out", land + "2", "--quiet"])
     text = open(os.path.join(land + "2", "landscape.md")).read()
-    assert rc == 0 and "ensemble spread" in text and "mean of 2 starts" in text and "truncated to windows of" in text
+    assert rc == 0 and "loss noise" in text and "landscape trend" in text and "smoothed over 0.1 of the span" in text
 
 
 def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys):
@@ -239,10 +238,7 @@ def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys
     cases = [(["--fit", "dx=0:1"], "cannot fit 'dx'"), (["--fit", "h_over_dx=1.1:1.9"], "h_over_dx_max"),
              (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window"),
              (["--landscape", "2"], "at least 3 values"), (["--landscape-only"], "go with --landscape K"),
-             (["--ensemble", "0"], "--ensemble must be an integer >= 1"), (["--jitter", "0.5"], "--jitter must be in (0, 0.1]"),
-             (["--backprop-window", "-1"], "--backprop-window must be a finite time > 0"),
-             (["--smoothing", "0.7"], "--smoothing must be in (0, 0.5]"), (["--smoothing", "0.1", "--samples", "5"], "--samples must be an even"),
-             (["--smoothing", "0.1", "--ensemble", "2"], "--smoothing takes no derivative through the run")]
+             (["--smoothing", "0.7"], "--smoothing must be in (0, 0.5]"), (["--smoothing", "0.1", "--samples", "5"], "--samples must be an even")]
     for extra, msg in cases:
         assert main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, *extra, "--quiet"]) == 2
         assert msg in capsys.readouterr().err

@@ -106,11 +106,11 @@ def test_float32_gradient_is_finite_and_agrees_with_float64(dam_break_gradient):
 
 
 @pytest.mark.slow  # the estimator itself is checked on a stand-in model in test_calibrate.py
-def test_windowed_ensemble_gradient_of_a_still_tank_window_matches_its_definition(x64):
-    """jisph.calibrate.Gradient on the solver: windows of 10 of 20 steps and two starts. Reference: the
-    mean over the two starts of the loss with the second window restarted from where the unperturbed
-    run was after 10 steps, by central differences in h/dx."""
-    from jisph.calibrate import Gradient, rollout_loss
+def test_smoothed_derivative_of_a_still_tank_window_agrees_with_reverse_mode_where_the_loss_is_smooth(x64):
+    """jisph.calibrate.Gradient(smoothing) on the solver: where the loss is smooth in h/dx (a still-tank
+    window with a velocity field), the least-squares slope through 4 + 1 forward runs 0.01 apart is
+    the reverse-mode derivative up to the curvature's third-order error."""
+    from jisph.calibrate import Gradient, landscape
 
     scene = jisph.scenes.hydrostatic_tank(dim=2, dx=0.02, depth=0.12, width=0.2)
     cfg = jisph.Config(dtype="float64", ppe={"tol": 1e-13, "maxiter": 3000})
@@ -120,22 +120,10 @@ def test_windowed_ensemble_gradient_of_a_still_tank_window_matches_its_definitio
     st0 = st0.replace(u=st0.u + 0.05 * jnp.sin(10.0 * st0.x[:, ::-1]))
     scale = (scene.rho0 * 9.81 * 0.1) ** 2
     loss = lambda d: jnp.mean(d.sensors**2) / scale  # noqa: E731
-    est = Gradient(ensemble=2, jitter=1e-3, window=10)
-    g = rollout_loss(solver, loss, st0, 20, 5, est)
-    val, d = jax.jit(jax.value_and_grad(lambda h: g(p0.replace(h_over_dx=h))[0]))(jnp.asarray(1.3))
-    ten = jax.jit(lambda s, h: jisph.rollout(solver.step, s, p0.replace(h_over_dx=h), 10))
-    starts = est.starts(solver, st0)
-
-    def restarted(h):
-        out = []
-        for k in range(2):
-            s = jax.tree_util.tree_map(lambda a: a[k], starts)
-            mid, _ = ten(s, jnp.asarray(1.3))  # where the run was: the second window starts there
-            _, d1 = ten(s, h)
-            _, d2 = ten(mid, h)
-            out.append(float(jnp.mean(jnp.concatenate([d1.sensors, d2.sensors]) ** 2) / scale))
-        return np.mean(out)
-
-    np.testing.assert_allclose(float(val), restarted(1.3), rtol=1e-10)
-    eps = 1e-4
-    np.testing.assert_allclose(float(d), (restarted(1.3 + eps) - restarted(1.3 - eps)) / (2 * eps), rtol=1e-4)
+    values = np.asarray([1.25, 1.3, 1.35])
+    smooth = landscape(solver, p0, loss, "h_over_dx", values, 20, chunk=5, state=st0,
+                       gradient=Gradient(smoothing=0.1, samples=4))  # 0.01 in h/dx
+    plain = landscape(solver, p0, loss, "h_over_dx", values, 20, chunk=5, state=st0)
+    np.testing.assert_allclose(smooth.loss, plain.loss, rtol=1e-12)
+    np.testing.assert_allclose(smooth.grad, plain.grad, rtol=1e-2)
+    assert smooth.derivative == "smoothed" and np.all(smooth.spread < 1e-3 * np.abs(smooth.loss))
