@@ -86,6 +86,28 @@ def plot_landscape(land, path):
     plt.close(fig)
 
 
+def write_fitted(path, a, best, loss_start, loss_best):
+    """The scene file of the fitted model (scenes/lobovsky_H300_2d.toml with this run's dx, physics and
+    the best parameters, to t* 7): ``jisph run`` takes it."""
+    from jisph.scenefile import dump_toml, load_scene_file
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    data = dict(load_scene_file(os.path.join(here, "..", "scenes", "lobovsky_H300_2d.toml")).data)
+    data["parameters"] = dict(data["parameters"], dx=a.dx)
+    data["config"] = dict(data.get("config", {}), h_over_dx_max=a.h_bounds[1])
+    data["params"] = dict(data.get("params", {}), **{k: float(f"{v:.7g}") for k, v in best.items()})
+    if a.default_physics:
+        data["parameters"].update(shifting=SHIFTING, wall_friction=WALL_FRICTION)
+        data["params"].update(sound_speed=SOUND_SPEED, relaxation_time=RELAXATION_TIME)
+    else:  # the library's defaults, as this script's scene
+        data["parameters"].pop("shifting", None)
+        data["params"].pop("sound_speed", None)
+    with open(path, "w") as f:
+        f.write(f"# fitted by experiments/calibrate_lobovsky.py ({'twin' if a.twin else 'run 5'}, sensors {' '.join(a.fit_sensors)}, "
+                f"{a.loss} loss to t* {a.t_end}): loss {loss_start:.5g} -> {loss_best:.5g}\n")
+        f.write(dump_toml(data))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dx", type=float, default=0.02)
@@ -198,12 +220,13 @@ def main():
         print(line)
         report[name] = row
     res.to_csv(os.path.join(a.out, "history.csv"))
+    write_fitted(os.path.join(a.out, "fitted.toml"), a, best, res.loss[0], best_loss)
     plot_calibration(os.path.join(a.out, "before_after.png"), scene, data, series, res)
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(dict(dx=a.dx, t_end_star=a.t_end, steps=n, fit_sensors=a.fit_sensors, loss=a.loss, status=res.status,
                        loss_before=res.loss[0], loss_best=best_loss, loss_default=loss_default, derivative=describe(gradient), twin=a.twin, params_before=res.params[0], params_best=best,
                        sensors=report, wall_time_s=wall), f, indent=1, default=float)
-    print(f"wrote {a.out}/history.csv, summary.json, before_after.png")
+    print(f"wrote {a.out}/history.csv, summary.json, before_after.png, fitted.toml (jisph run {a.out}/fitted.toml: the full run to t* 7)")
 
 
 if __name__ == "__main__":

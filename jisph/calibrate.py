@@ -6,7 +6,8 @@
 inside its bounds. The optimiser works on the normalised coordinates z = (theta - lo) / (hi - lo) in
 [0, 1] (so one learning rate suits parameters of any unit) and z is clipped into [0, 1] after each
 update. Every iteration is one forward run and its reverse-mode gradient (``jisph.rollout``, the
-pressure solves differentiated implicitly, memory bounded by ``chunk``). ``Gradient`` says how the
+pressure solves differentiated implicitly, memory bounded by ``chunk``), or with a smoothed
+``Gradient`` that many forward runs side by side. ``Gradient`` says how the
 derivative is taken: the plain reverse-mode one, or where that does not describe the loss (through an
 impact) the loss's slope smoothed at the fit's own scale, from forward runs.
 
@@ -131,7 +132,8 @@ class Gradient:
     of the loss smoothed at the fit's own scale, zeroth order (no backpropagation): the slope of the
     least-squares line (plane) through the loss at the parameters and at ``samples`` points moved by
     ``smoothing`` times each parameter's span (``calibrate``: its bounds; ``landscape``: the range of
-    its values) along standard-normal directions in opposite pairs, fixed by ``seed``. Those runs go
+    its values) along standard-normal directions in opposite pairs, fixed by ``seed`` (``calibrate``
+    clips moved points into the bounds, so at a bound the slope is about halved). Those runs go
     side by side (``jax.vmap``, forward only: memory ``samples`` + 1 states, no tape); the fit's
     residual RMS is the loss's roughness (and curvature) at that scale. Through an impact the loss
     varies on scales far below any step a fit takes, and there the reverse-mode derivative describes
@@ -192,8 +194,7 @@ def value_and_grad(f: Callable, gradient: Gradient | None = None, span=1.0) -> C
     return vg
 
 
-def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state,
-                   gradient: Gradient | None = None):
+def make_objective(solver, params: Params, loss: Callable, names, bounds, n_steps: int, chunk: int | None, state):
     """``f(z) -> (loss, overflow)`` with z the normalised parameters (jit this)."""
     lo = jnp.asarray([bounds[n][0] for n in names])
     span = jnp.asarray([bounds[n][1] - bounds[n][0] for n in names])
@@ -244,7 +245,7 @@ def calibrate(solver, params: Params, loss: Callable, fit: dict, n_steps: int, o
 
     def compiled(capacity):  # the objective for a start state with a neighbour list of this much room
         st = solver.reallocate(state, params, extra_capacity=capacity)
-        f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st, gradient)
+        f, lo, span = make_objective(solver, params, loss, names, bounds, n_steps, chunk, st)
         return jax.jit(value_and_grad(f, gradient)), _make_update(optimizer, f), lo, span
 
     vg, update, lo, span = compiled(extra_capacity)
