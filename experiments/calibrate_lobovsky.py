@@ -4,8 +4,8 @@ experiment's sensor 2 (run 5), and report every sensor before and after.
     python experiments/calibrate_lobovsky.py                       # dx = 20 mm, to t* = 3.4, 8 adam steps
     python experiments/calibrate_lobovsky.py --fit-sensors sensor2 sensor4 --loss shift
     python experiments/calibrate_lobovsky.py --dx 0.01 --t-end 3.2 --fit-sensors sensor2 sensor4 --landscape 8 --landscape-only
-    python experiments/calibrate_lobovsky.py --t-end 3.2 --fit-sensors sensor2 sensor4 --default-physics --smoothing 0.15 \
-        --start 1.5 1.4 --iterations 12          # the fit through the first impact, from an off start
+    python experiments/calibrate_lobovsky.py --dx 0.01 --t-end 3.2 --fit-sensors sensor2 sensor4 --default-physics \
+        --smoothing 0.15 --start 1.5 1.4 --iterations 12   # the fit through the first impact, from an off start (51 min)
     python experiments/calibrate_lobovsky.py ... --twin 1.3 1.0   # the same against the model's own traces at known values
 
 The fit minimises one of jisph.losses (default ``impact``: centroid time and impulse of the first

@@ -15,7 +15,7 @@ DIR on stdout; progress goes to stderr. Exit status: 0 done, 1 the run failed (p
 SENSOR=FILE (columns t, p) or a directory holding lobovsky2014_H300/; it writes history.csv,
 calibration.json, fitted.toml (the scene file with the fitted [params]) and before_after.png. With
 ``--landscape K`` it first writes landscape.md: per fitted parameter, the loss at K values across its
-bounds, the reverse-mode derivative and the landscape's own slope (``jisph.calibrate.landscape``).
+bounds, its derivative and the landscape's own slope (``jisph.calibrate.landscape``).
 ``--smoothing S`` takes the derivative as the loss's slope smoothed over S of each parameter's span,
 from M + 1 forward runs (``jisph.calibrate.Gradient``: the one that follows the loss through an
 impact), for the landscape and the fit alike.
