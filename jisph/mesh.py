@@ -221,7 +221,7 @@ def solid_from_arrays(vertices, faces, scale=1.0, translate=(0.0, 0.0, 0.0), rot
         raise MeshError(f"{source}: vertices hold NaN or inf")
     m = trimesh.Trimesh(v, f, process=False)
     repairs = []
-    n0v, n0f = len(m.vertices), len(m.faces)
+    n0v = len(m.vertices)
     m.merge_vertices()
     if len(m.vertices) < n0v:
         repairs.append(f"merged {n0v - len(m.vertices)} duplicate vertices")

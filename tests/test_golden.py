@@ -20,7 +20,6 @@ if __name__ == "__main__":  # recording: under the compiler settings the tests r
     import conftest  # noqa: F401
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
