@@ -178,6 +178,9 @@ def value_and_grad(f: Callable, gradient: Gradient | None = None, span=1.0) -> C
     def vg(theta):
         theta = jnp.asarray(theta)
         n = theta.size
+        if gradient.samples < 2 * n:  # opposite pairs along fewer directions than parameters: no slope
+            raise ValueError(f"Gradient: samples ({gradient.samples}) must be at least twice the number of fitted "
+                             f"parameters ({n}) for a smoothed derivative")
         move = jnp.asarray(gradient.smoothing * np.asarray(span, float) * gradient.directions(n), theta.dtype)
         move = jnp.concatenate([jnp.zeros((1, n), theta.dtype), move])  # the point itself first
         vals, aux = jax.vmap(f)((theta.reshape(1, n) + move).reshape((-1,) + theta.shape))

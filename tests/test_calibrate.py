@@ -168,11 +168,12 @@ def test_the_smoothed_derivative_is_exact_on_a_quadratic_and_follows_the_trend_t
     hess = jnp.asarray([[3.0, 1.0], [1.0, 2.0]])
     quad = lambda th: (0.5 * th @ hess @ th + jnp.asarray([1.0, -2.0]) @ th, jnp.zeros((), bool))  # noqa: E731
     th = jnp.asarray([0.3, -0.7])
-    for samples in (2, 8):
+    for samples in (4, 8):
         (val, over), g = value_and_grad(quad, Gradient(smoothing=0.2, samples=samples))(th)
         np.testing.assert_allclose(float(val), float(quad(th)[0]), rtol=1e-14)
-        if samples > 2:  # two moves along one direction do not span two parameters
-            np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(lambda t: quad(t)[0])(th)), rtol=1e-10)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(lambda t: quad(t)[0])(th)), rtol=1e-10)
+    with pytest.raises(ValueError, match="samples \\(2\\) must be at least twice the number of fitted parameters \\(2\\)"):
+        value_and_grad(quad, Gradient(smoothing=0.2, samples=2))(th)  # two moves along one direction span one
 
     a = 1e-3
     rough = lambda t: (t**2 + a * jnp.sin(2000.0 * t), {"overflow": t > 1.45, "spread": jnp.zeros(())})  # noqa: E731
