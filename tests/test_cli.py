@@ -238,7 +238,8 @@ def test_calibrate_rejects_bad_arguments_with_the_problem_named(tmp_path, capsys
     cases = [(["--fit", "dx=0:1"], "cannot fit 'dx'"), (["--fit", "h_over_dx=1.1:1.9"], "h_over_dx_max"),
              (["--fit", "h_over_dx=1.1"], "PATH=LO:HI"), (["--loss", "impact"], "needs --window"),
              (["--landscape", "2"], "at least 3 values"), (["--landscape-only"], "go with --landscape K"),
-             (["--smoothing", "0.7"], "--smoothing must be in (0, 0.5]"), (["--smoothing", "0.1", "--samples", "5"], "--samples must be an even")]
+             (["--smoothing", "0.7"], "--smoothing must be in (0, 0.5]"), (["--smoothing", "0.1", "--samples", "5"], "--samples must be an even"),
+             (["--smoothing", "0.1", "--samples", "2", "--fit", "h_over_dx=1.1:1.4", "marker_scale=0.5:1.5"], "needs at least 4")]
     for extra, msg in cases:
         assert main(["calibrate", "hydrostatic", f"bottom={data}", "--set", *TINY, *extra, "--quiet"]) == 2
         assert msg in capsys.readouterr().err
