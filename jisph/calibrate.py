@@ -22,6 +22,7 @@ import csv
 import time
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable
 
 import jax
@@ -181,12 +182,14 @@ def value_and_grad(f: Callable, gradient: Gradient | None = None, span=1.0) -> C
         if gradient.samples < 2 * n:  # opposite pairs along fewer directions than parameters: no slope
             raise ValueError(f"Gradient: samples ({gradient.samples}) must be at least twice the number of fitted "
                              f"parameters ({n}) for a smoothed derivative")
-        move = jnp.asarray(gradient.smoothing * np.asarray(span, float) * gradient.directions(n), theta.dtype)
-        move = jnp.concatenate([jnp.zeros((1, n), theta.dtype), move])  # the point itself first
-        vals, aux = jax.vmap(f)((theta.reshape(1, n) + move).reshape((-1,) + theta.shape))
-        design = jnp.concatenate([jnp.ones((len(move), 1), theta.dtype), move], axis=1)
-        coef = jnp.linalg.solve(design.T @ design, design.T @ vals)
-        resid = vals - design @ coef
+        # the moves and the least-squares fit's pseudo-inverse are constants, settled here in numpy
+        move = gradient.smoothing * np.asarray(span, float) * gradient.directions(n)
+        move = np.concatenate([np.zeros((1, n)), move])  # the point itself first
+        design = np.concatenate([np.ones((len(move), 1)), move], axis=1)
+        pinv = jnp.asarray(np.linalg.pinv(design), theta.dtype)
+        vals, aux = jax.vmap(f)((theta.reshape(1, n) + jnp.asarray(move, theta.dtype)).reshape((-1,) + theta.shape))
+        coef = pinv @ vals
+        resid = vals - jnp.asarray(design, theta.dtype) @ coef
         noise = jnp.sqrt(jnp.sum(resid**2) / max(1, len(move) - n - 1))
         if isinstance(aux, dict):
             aux = {"overflow": jnp.any(aux["overflow"]), "spread": noise}
@@ -317,7 +320,7 @@ class Landscape:
     derivative: str = "reverse-mode"  # or "smoothed" (Gradient.smoothing)
     width: float | None = None  # the smoothing's scale in the parameter's units (Gradient.smoothing)
 
-    @property
+    @cached_property
     def trend(self) -> np.ndarray | None:
         """With a smoothing ``width``: the landscape's own slope at that scale, the weighted least-squares
         line through all its (non-overflowed) losses with Gaussian weights of that width about each value.
@@ -335,13 +338,15 @@ class Landscape:
 
     @property
     def rel_diff(self) -> np.ndarray:
-        return np.abs(self.grad - self.slope) / np.maximum(np.abs(self.slope), 1e-300)
+        return self._rel(self.slope)
+
+    def _rel(self, ref) -> np.ndarray:  # |grad - ref| / |ref|
+        return np.abs(self.grad - ref) / np.maximum(np.abs(ref), 1e-300)
 
     def agrees(self, tol: float = 0.2, against: str = "slope") -> np.ndarray:
         """Per value: the gradient within ``tol`` of the landscape's slope (``against="trend"``: of its
         trend) and the run did not overflow."""
-        ref = self.slope if against == "slope" else self.trend
-        return (np.abs(self.grad - ref) <= tol * np.abs(ref)) & ~self.overflow
+        return (self._rel(self.slope if against == "slope" else self.trend) <= tol) & ~self.overflow
 
     def table(self, tol: float = 0.2) -> str:
         ok = self.agrees(tol)
@@ -354,7 +359,7 @@ class Landscape:
         for i, (v, lo, g, sl, d, k) in enumerate(zip(self.values, self.loss, self.grad, self.slope, self.rel_diff, ok)):
             rows.append(f"| {v:.6g} | {lo:.6g} |" + (f" {self.spread[i]:.3g} |" if sp else "")
                         + f" {g:.4g} | {sl:.4g} | {d:.3g} | {'yes' if k else 'no'} |"
-                        + (f" {tr[i]:.4g} | {abs(g - tr[i]) / max(abs(tr[i]), 1e-300):.3g} |" if tr is not None else ""))
+                        + (f" {tr[i]:.4g} | {self._rel(tr)[i]:.3g} |" if tr is not None else ""))
         return "\n".join(rows)
 
 
