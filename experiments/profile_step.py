@@ -106,16 +106,17 @@ def profile_chunk(run, state, params, n_steps, trace_dir):
     if not files:
         raise RuntimeError(f"jax.profiler wrote no trace under {trace_dir}")
     by_stage, by_op = collections.Counter(), collections.defaultdict(collections.Counter)
-    for plane in ProfileData.from_file(files[0]).planes:
+    for plane in ProfileData.from_file(max(files, key=os.path.getmtime)).planes:
         for line in plane.lines:
             if not line.name.startswith("tf_XLA"):  # the CPU client's thunk threads
                 continue
             for ev in line.events:
                 kind = re.sub(r"[._\-]?\d+$", "", ev.name)
-                if kind in _LOOPS or ev.name.startswith("ThunkExecutor"):
+                if kind in _LOOPS or ev.name.startswith(("ThunkExecutor", "ThreadpoolListener")):
                     continue
                 ms = ev.duration_ns / 1e6 / n_steps
-                st = stages.get(ev.name, "(outside)")
+                # an asynchronous thunk's completion ("end: name") belongs to the thunk's stage
+                st = stages.get(ev.name.removeprefix("end: "), "(outside)")
                 by_stage[st] += ms
                 by_op[st][kind] += ms
     return by_stage, by_op
