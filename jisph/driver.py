@@ -232,6 +232,7 @@ def save_checkpoint(path, state, hist: History, layout: dict):
     arrays = dict(
         x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p), p_wall=np.asarray(state.p_wall),
         t=np.asarray(state.t), step=np.asarray(state.step), surface=np.asarray(state.surface),
+        clock_dt=np.asarray(state.clock.dt), clock_t0=np.asarray(state.clock.t0), clock_step0=np.asarray(state.clock.step0),
         nbrs_idx=np.asarray(state.nbrs.idx), nbrs_reference=np.asarray(state.nbrs.reference_position),
         nbrs_overflow=np.asarray(state.nbrs.overflow), nbrs_wall_rows=np.asarray(state.nbrs.wall_rows),
         nbrs_wall_idx=np.asarray(state.nbrs.wall_idx),
@@ -277,7 +278,11 @@ def load_checkpoint(path, solver, params):
                           wall_rows=jnp.asarray(d["nbrs_wall_rows"]), wall_idx=jnp.asarray(d["nbrs_wall_idx"]))
     state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
                             p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
-                            nbrs=nbrs, surface=jnp.asarray(d["surface"]), multigrid=state.multigrid)
+                            nbrs=nbrs, surface=jnp.asarray(d["surface"]), multigrid=state.multigrid,
+                            clock=state.clock)
+    if "clock_dt" in d:  # a checkpoint written before the clock existed ran at the fixed step from t = 0
+        state = state.replace(clock=state.clock.replace(dt=jnp.asarray(d["clock_dt"]), t0=jnp.asarray(d["clock_t0"]),
+                                                        step0=jnp.asarray(d["clock_step0"])))
     if state.multigrid is not None:
         leaves, tree = jax.tree_util.tree_flatten(state.multigrid)
         if all(f"multigrid_{i}" in d for i in range(len(leaves))):

@@ -47,13 +47,29 @@ class Params:
 
 
 @_pytree
+class Clock:
+    """The time step and the time it counts from: the step that ends step n ends at
+    t0 + (n - step0) dt. ``dt`` is a traced value, so an adaptive run (``jisph.timestep``) changes it
+    between chunks without recompiling; counting from (t0, step0) instead of summing dt keeps float32
+    time from drifting (a fixed-step run has t0 = 0, step0 = 0: its times are n dt)."""
+
+    dt: jnp.ndarray
+    t0: jnp.ndarray
+    step0: jnp.ndarray
+
+    def replace(self, **kw):
+        return dataclasses.replace(self, **kw)
+
+
+@_pytree
 class State:
     """Particles and solver memory. Fluid arrays have length n_fluid; wall arrays n_wall.
 
     x, u: fluid positions (m) and velocities (m/s); p: fluid pressure (Pa, the last solution, used as
     the warm start); p_wall: the wall pressure from the markers (Pa) after the last step, at each wall
     particle's own position inside the solid (``jisph.sensors.wall_surface_pressure`` carries it to
-    the surface); t: time (s); step: step count; nbrs: the neighbour list (``jisph.neighbors``) of the fluid rows over [fluid, wall] points.
+    the surface); t: time (s); step: step count; nbrs: the neighbour list (``jisph.neighbors``) of the fluid rows over [fluid, wall] points;
+    clock: the time step (``Clock``).
     """
 
     x: jnp.ndarray
@@ -65,6 +81,7 @@ class State:
     nbrs: Any
     surface: jnp.ndarray = None  # fluid particles flagged free surface in the last step
     multigrid: Any = None  # the multigrid's grid operators (jisph.multigrid.GridOperators; config.ppe.multigrid_refresh)
+    clock: Any = None  # Clock; every State the solver makes has one
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)

@@ -41,7 +41,7 @@ from .neighbors_jax_md import make_jax_md_search
 from .scene import Scene
 from .sensors import check_sensors, make_sensors, sensor_pressures
 from .space import make_space
-from .state import Diagnostics, Params, State
+from .state import Clock, Diagnostics, Params, State
 from .validate import JisphWarning, check, check_memory
 from .wall_guard import Guard, guard_reach
 
@@ -121,7 +121,6 @@ class Setup(NamedTuple):
     dim: int
     dx: float
     rho0: float
-    dt: float
     dtype: object
     kernel: object
     n_fluid: int
@@ -199,7 +198,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
                                   (np.asarray(geom.image_offset), np.asarray(geom.image_volume)))
     check_sensors(scene)
     sample_pts, sample_owner, n_sensors = make_sensors(scene.sensors, dim)
-    setup = Setup(config, dim, dx, rho0, dt, dtype, kernel, scene.n_fluid, len(walls.x), dx**dim,
+    setup = Setup(config, dim, dx, rho0, dtype, kernel, scene.n_fluid, len(walls.x), dx**dim,
                   jnp.asarray(scene.gravity, dtype), g_mag, geom, search, grids, offsets,
                   Guard(config.guard, geom, guard_reach(scene, walls, dx), dx, space),
                   (jnp.asarray(sample_pts, dtype), sample_owner, n_sensors),
@@ -220,6 +219,7 @@ def make_solver(scene: Scene, config: Config = Config(), params: Params | None =
             p_wall=jnp.zeros((len(walls.x),), dtype), t=t0, step=jnp.zeros((), jnp.int32),
             nbrs=search.allocate(pts, extra_capacity=extra_capacity), surface=jnp.zeros((scene.n_fluid,), bool),
             multigrid=None if grids is None else multigrid.empty_grid_operators(grids, scene.n_fluid, dtype),
+            clock=Clock(dt=jnp.asarray(dt, dtype), t0=t0, step0=jnp.zeros((), jnp.int32)),
         )
 
     def reallocate(state: State, prm: Params, extra_capacity: int = 8) -> State:
@@ -236,6 +236,7 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     # supported range (outside it the kernel support would be cut silently)
     h = jnp.clip(prm.h_over_dx, H_OVER_DX_RANGE[0], cfg.h_over_dx_max) * s.dx
     x, u, t = state.x, state.u, state.t
+    dt = state.clock.dt  # traced: an adaptive run sets it per chunk (jisph.timestep)
     stage("neighbours")  # 1. wall kinematics, markers, neighbour update
     pts, (xw, uw, aw, xm) = s.points(x, t, prm)
     nbrs = s.search.update(pts, state.nbrs)
@@ -253,19 +254,19 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
     stage("renormalisation")
     coef = projection.coefficients(fp, table, cfg.max_gradient_gain)
     stage("wall_pairs")  # the Neumann data of every wall pair
-    nd = wl.neumann_data(table, mk, kin, s.geom, u, uw, aw, surf.surface, surf.ratio_wet, s.rho0, s.g, s.g_mag, s.dt)
+    nd = wl.neumann_data(table, mk, kin, s.geom, u, uw, aw, surf.surface, surf.ratio_wet, s.rho0, s.g, s.g_mag, dt)
     stage("predictor")  # 3. u* from the effects
-    ctx = StepContext(config=cfg, dtype=s.dtype, dx=s.dx, dt=s.dt, h=h, u=u, x=x, pf=fp.pairs, L=coef.L, a_all=coef.a_all,
+    ctx = StepContext(config=cfg, dtype=s.dtype, dx=s.dx, dt=dt, h=h, u=u, x=x, pf=fp.pairs, L=coef.L, a_all=coef.a_all,
                       v_all=fp.v_all, volume=s.volume, table=table, markers=mk, wall_u=uw, wall_n=s.geom.normal, wall_depth=s.geom.depth,
                       walls=cfg.walls, idx_fluid_only=fp.idx_fluid_only, idx_wall_local=fp.idx_wall_local,
                       is_wall_j=fp.is_wall_j, normal_fluid=surf.normal, near_surf=surf.near, grad_c=surf.grad_c,
                       surface=surf.surface, space=s.space, kernel=s.kernel, offsets=s.offsets, wall_x=xw,
                       a_f=coef.a_f, images=images, geom=s.geom)
-    u_star = projection.predictor(s.accelerate, ctx, prm.effects, u, s.dt)
+    u_star = projection.predictor(s.accelerate, ctx, prm.effects, u, dt)
     stage("ppe")  # 4. the pressure Poisson equation
-    src = ppe.source(fp, u_star, surf.ratio, s.rho0, s.dt, prm.relaxation_time)
+    src = ppe.source(fp, u_star, surf.ratio, s.rho0, dt, prm.relaxation_time)
     system = ppe.assemble(fp, surf, coef.a_all, coef.a_f, table.to_rows(ops.row_sum(coef.a_w)), treatment.wall_diagonal,
-                          src, state.p, s.g, s.rho0, s.dx, s.dt, prm.sound_speed)
+                          src, state.p, s.g, s.rho0, s.dx, dt, prm.sound_speed)
     stage("multigrid_setup")
     precond = ppe.preconditioner(cfg.ppe, s.grids, x, fp.idx_fluid_only, system, state)
     stage("solve")  # the wall treatment's solve
@@ -276,11 +277,12 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
                          plain_offset, s.volume)
     sol = treatment.solve(inputs)
     stage("corrector")  # 5. corrector
-    u_new = projection.corrector(fp, table, coef, u_star, sol.p, sol.p_wall_pair, s.rho0, s.dt, clamp=not s.closed)
+    u_new = projection.corrector(fp, table, coef, u_star, sol.p, sol.p_wall_pair, s.rho0, dt, clamp=not s.closed)
     stage("positions")  # 6. positions and position corrections
-    x_new = projection.advance(s.shift, ctx, prm.effects, x, u, u_new, s.dt)
+    x_new = projection.advance(s.shift, ctx, prm.effects, x, u, u_new, dt)
     stage("wall_guard")  # 6b. the wall guard
-    t_new = ((state.step + 1) * s.dt).astype(s.dtype)  # no float32 drift from summing dt
+    clk = state.clock
+    t_new = (clk.t0 + (state.step + 1 - clk.step0) * dt).astype(s.dtype)  # no float32 drift from summing dt
     x_new, u_new, inside, pen = s.guard(x_new, u_new, table, kin.normal, t_new)
     if s.space is not None:
         x_new = s.space.wrap(x_new)
@@ -296,5 +298,5 @@ def isph_step(s: Setup, state: State, prm: Params, stage: Stages):
         wall_corrections=(jnp.sum(inside) if cfg.guard.enabled else jnp.zeros(())).astype(jnp.int32),
         overflow=nbrs.did_buffer_overflow, finite=finite, sensors=sens, multigrid_assembled=precond.assembled)
     new = State(x=x_new, u=u_new, p=sol.p, p_wall=p_wall, t=t_new, step=state.step + 1, nbrs=nbrs,
-                surface=surf.surface, multigrid=ppe.kept_operators(precond, sol.iterations, state))
+                surface=surf.surface, multigrid=ppe.kept_operators(precond, sol.iterations, state), clock=clk)
     return new, diag_out
