@@ -25,6 +25,7 @@ import json
 import math
 import os
 import time
+import tomllib
 
 import numpy as np
 
@@ -69,7 +70,11 @@ def run_case(scene_kw, boundary, t_end, chunk=50, dx=0.01, h_max=1.6, verbose=Fa
         if verbose:
             print(f"  t = {float(st.t):.3f} s  {int(st.step)} steps  {elapsed:.0f} s", flush=True)
 
-    state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk, progress=progress)
+    if solver.config.time_step.adaptive:  # to t_end at the step the flow allows, a snapshot about every chunk
+        state, hist = jisph.simulate(solver, state, params, chunk=chunk, progress=progress, until=n_steps * solver.dt,
+                                     output_interval=chunk * solver.dt)
+    else:
+        state, hist = jisph.simulate(solver, state, params, n_steps, chunk=chunk, progress=progress)
     wall = time.perf_counter() - t0
     H = scene.info["depth"]
     H_v = scene.info["depth_volume"]
@@ -186,6 +191,8 @@ def main(argv=None):
     ap.add_argument("--h-max", type=float, default=None,
                     help="Config.h_over_dx_max (neighbour cutoff); default 1.6 (2-D), 1.4 (3-D)")
     ap.add_argument("--nu", type=float, default=1e-6, help="kinematic viscosity (m^2/s); water 1e-6")
+    ap.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="jisph.Config fields and dotted options, e.g. time_step.adaptive=true (values read as TOML)")
     ap.add_argument("--verbose", action="store_true", help="print progress after every chunk")
     ap.add_argument("--out", default="results/hydrostatic")
     a = ap.parse_args(argv)
@@ -200,7 +207,8 @@ def main(argv=None):
                 kw["breadth"] = a.breadth
             h_max = a.h_max or (1.4 if three else 1.6)
             t_end = a.t_end or (1.0 if three else 1.5)
-            r = run_case(kw, TREATMENTS[b], t_end, dx=a.dx, h_max=h_max, verbose=a.verbose)
+            r = run_case(kw, TREATMENTS[b], t_end, dx=a.dx, h_max=h_max, verbose=a.verbose,
+                         config_overrides={k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in a.config)})
             results[b] = r
             row = {k: v for k, v in r.items() if k not in ("scene", "state")}
             row.update(case=case, boundary=b)

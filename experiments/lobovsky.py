@@ -30,8 +30,8 @@ docs/method.md step 4; ``--params sound_speed=inf`` for the incompressible solve
 0.003 s (RELAXATION_TIME; the library's default 0.01), particle shifting 0.15 (SHIFTING; the
 scene's default 0.05), the log-law wall function on every wall (WALL_FRICTION; ``--scene
 wall_friction=false`` turns it off) and the scene's inelastic collision (``--scene inelastic=0``).
-At dx = 5 mm, three realisations: arrivals +0.107 / +0.113 t*, sensor 2 in the band 62.6 % of the
-window, its level over t* 3-5.5 +4.2 %, noise 0.019-0.025 p* (docs/results.md).
+At dx = 5 mm, three realisations: arrivals +0.103 / +0.095 t*, sensor 2 in the band 64.0 % of the
+window, its level over t* 3-5.5 +4.0 %, noise 0.018-0.024 p* (docs/results.md).
 """
 from __future__ import annotations
 
@@ -95,17 +95,24 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
 
     stamps = []  # elapsed time after each chunk: the first includes the compilation
 
+    shown = [0]  # the last whole t* with a progress line
+
     def progress(st, diag, el):
         stamps.append(el)
-        if verbose and int(st.step) % (chunk * 10) == 0:
-            print(f"  t* = {float(st.t) / T:.2f}  {int(st.step)} steps  {el:.0f} s  "
+        if verbose and float(st.t) / T >= shown[0] + 1:
+            shown[0] = math.floor(float(st.t) / T)
+            print(f"  t* = {float(st.t) / T:.2f}  {int(st.step)} steps (dt {float(st.clock.dt):.3e} s)  {el:.0f} s  "
                   f"CG {float(np.mean(np.asarray(diag.cg_iterations))):.0f} it/step", flush=True)
 
     t0 = time.perf_counter()
     failed = None
     try:
-        state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=chunk,
-                                     snapshot_every=snap_every, progress=progress)
+        if solver.config.time_step.adaptive:  # to t_end, a snapshot every 0.1 t*
+            state, hist = jisph.simulate(solver, solver.init(params), params, until=n * solver.dt, chunk=chunk,
+                                         output_interval=snap_every * chunk * solver.dt, progress=progress)
+        else:
+            state, hist = jisph.simulate(solver, solver.init(params), params, n, chunk=chunk,
+                                         snapshot_every=snap_every, progress=progress)
     except jisph.RunFailed as e:  # report what was computed up to the last good chunk
         failed, state, hist = str(e), e.state, e.history
         print(f"RUN FAILED: {failed}", flush=True)
@@ -127,7 +134,7 @@ def run(dim, dx, H, t_end_star, gate_speed, out, snapshot_star, verbose=True, co
                wall_s=wall, compile_s=compile_s, run_s=wall - compile_s, steps_per_s=len(t_star) / wall, finite=bool(np.all(hist.array("finite"))),
                inside_tank=inside, deepest_in_tank_mm=1000 * deepest, over_the_walls=over, inside_gate=gate_inside, dragged_by_gate=gate_dragged, count_conserved=int(state.x.shape[0]) == scene.n_fluid,
                mean_cg=float(hist.array("cg_iterations").mean()),
-               median_cg=float(np.median(hist.array("cg_iterations"))), reallocations=hist.reallocations,
+               median_cg=float(np.median(hist.array("cg_iterations"))), reallocations=hist.reallocations, redone_chunks=hist.redone,
                multigrid_assemblies=int(np.sum(hist.array("multigrid_assembled"))), sensors={})
     return scene, solver, state, hist, t_star, p_star, res
 

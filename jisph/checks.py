@@ -61,7 +61,7 @@ def check_h_over_dx(h_over_dx, config):
 
 
 def step_size(scene, config, h0, nu0, g_mag):
-    """The time step: Config.dt, or the rule of ``config.time_step``; refused above the stability limit."""
+    """The time step: Config.dt, or the rule of ``jisph.config.time_step``; refused above the stability limit."""
     dt = float(config.dt) if config.dt is not None else time_step(h0, scene.velocity_scale, config.cfl, nu0, g_mag)
     dt_max = time_step(h0, scene.velocity_scale, CFL_LIMIT, nu0, g_mag)
     if dt > dt_max * (1 + 1e-9):

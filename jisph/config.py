@@ -11,7 +11,8 @@ reads it and checking itself:
 - ``surface``: ``jisph.surface.SurfaceOptions`` (the free-surface tests);
 - ``ppe``: ``jisph.ppe.PressureOptions`` (CG tolerance, preconditioner);
 - ``guard``: ``jisph.wall_guard.GuardOptions``;
-- ``packing``: ``jisph.packing.PackingOptions`` (body-fitted initial particles).
+- ``packing``: ``jisph.packing.PackingOptions`` (body-fitted initial particles);
+- ``time_step``: ``jisph.timestep.TimeStepOptions`` (a fixed or an adaptive time step).
 
 Each option may also be given as a table (``walls={"velocity": "slip"}``) and the treatment by its
 registered name (``boundary="pseudo_neumann"``).
@@ -29,6 +30,7 @@ from .boundary.base import options_from_table
 from .packing import PackingOptions
 from .ppe import PressureOptions
 from .surface import SurfaceOptions
+from .timestep import TimeStepOptions
 from .wall_guard import GuardOptions
 from .walls import WallOptions
 
@@ -36,7 +38,7 @@ H_OVER_DX_RANGE = (1.0, 1.6)  # the h/dx that keep the 2-D still tank still for 
 NEIGHBOR_BACKENDS = ("own", "jax_md")
 CFL_LIMIT = 0.5  # the largest Courant number a given Config.dt may imply (Config.cfl is at most this too)
 OPTIONS = {"walls": WallOptions, "surface": SurfaceOptions, "ppe": PressureOptions, "guard": GuardOptions,
-           "packing": PackingOptions}
+           "packing": PackingOptions, "time_step": TimeStepOptions}
 
 # flat keys of earlier versions: where each went, or why it is gone (docs/method.md says what was
 # measured against each removed choice)
@@ -82,7 +84,8 @@ class Config:
     h_over_dx_max: the largest smoothing length allowed; the neighbour cutoff and the number of wall
         layers are sized for it.
     cfl, dt: time step; dt = cfl * h / U (U the scene's velocity scale, with the viscous and
-        body-force limits of ``time_step``), or the value given.
+        body-force limits of ``jisph.config.time_step``), or the value given; the ``time_step`` option
+        may adapt it per chunk (``jisph.timestep``).
     skin: neighbour-list skin in units of dx.
     neighbor_capacity: a row of the neighbour list has room for this many times the most neighbours
         any row has when the list is allocated (a cell of its grid likewise); on overflow the run
@@ -97,7 +100,7 @@ class Config:
         has singular values 1 and a flat free surface about 1/2, so the default 3 bounds only sparse
         rows (spray, a particle passing a solid's corner: unbounded, one falling past the 5 mm plate's
         corner with one fluid neighbour was kicked by (-3.4, -1.6) m/s in one step).
-    boundary, walls, surface, ppe, guard, packing: the option objects (module docstring).
+    boundary, walls, surface, ppe, guard, packing, time_step: the option objects (module docstring).
     """
 
     kernel: str = "wendland_c2"
@@ -115,6 +118,7 @@ class Config:
     ppe: PressureOptions = field(default_factory=PressureOptions)
     guard: GuardOptions = field(default_factory=GuardOptions)
     packing: PackingOptions = field(default_factory=PackingOptions)
+    time_step: TimeStepOptions = field(default_factory=TimeStepOptions)
 
     def __post_init__(self):
         object.__setattr__(self, "boundary", get_boundary(self.boundary))

@@ -103,20 +103,22 @@ class Progress:
         if self.first is None or step <= self.first[0]:
             # the first chunk includes the compilation: its rate would put the ETA far off (14-21 min
             # said for runs that took 15-25 s), so the rate and the ETA start with the second chunk
-            self.first = (step, elapsed)
+            self.first, self.first_t = (step, elapsed), t
             self.line = (head + f"first chunk (compiling) {elapsed:.1f} s  CG {cg:5.1f} it/step  ETA after the next "
                          f"chunk  [{_hms(elapsed)} elapsed]")
         else:
             s0, e0 = self.first
             rate = (step - s0) / (elapsed - e0) if elapsed > e0 else float("nan")
-            eta = (self.n_steps - step) / rate if rate > 0 else float("nan")
+            # the ETA from simulated time: an adaptive step's count is not known ahead
+            t_rate = (t - self.first_t) / (elapsed - e0) if elapsed > e0 else float("nan")
+            eta = (self.end_time - t) / t_rate if t_rate > 0 else float("nan")
             self.line = head + (f"{rate:7.1f} steps/s  CG {cg:5.1f} it/step  ETA {_hms(max(eta, 0.0))}  "
                                 f"[{_hms(elapsed)} elapsed]")
         if self.tty:
             self.stream.write("\r" + self.line.ljust(self.width))
             self.width = len(self.line)
             self.stream.flush()
-        elif elapsed - self.last_print >= self.log_every or step >= self.n_steps:
+        elif elapsed - self.last_print >= self.log_every or step >= self.n_steps or t >= self.end_time * (1 - 1e-6):
             self.stream.write(self.line + "\n")
             self.stream.flush()
             self.last_print = elapsed
@@ -140,17 +142,30 @@ def snapshot_with_walls(solver, snap: dict, p_wall=None) -> dict:
                 kind=np.concatenate([np.zeros(len(x), np.int32), np.ones(n_w, np.int32)]))
 
 
-def sensor_series(spec: RunSpec, dt: float, hist: History):
+def sensor_series(spec: RunSpec, dt: float, hist: History, adaptive: bool = False):
     """``(sensors, every)``: the sensors dict for ``write_run`` (None when the scene has none or no step
-    ran), sampled every ``every`` = round(sensor_interval / dt) steps (1 without a sensor_interval)."""
+    ran), sampled every ``every`` = round(sensor_interval / dt) steps (1 without a sensor_interval);
+    with an adaptive step (``every`` 0) at the first step at or after each multiple of sensor_interval."""
     names = [s.name for s in spec.scene.sensors]
-    every = 1 if spec.sensor_interval is None else max(1, round(spec.sensor_interval / dt))
+    every = 1 if spec.sensor_interval is None else (0 if adaptive else max(1, round(spec.sensor_interval / dt)))
     p = hist.array("sensors")
     if not names or p.size == 0:
         return None, every
     t = hist.array("t").astype(np.float64)
-    sel = (np.arange(1, len(t) + 1) % every) == 0  # step numbers 1, 2, ... (runs start at step 0)
+    if every:
+        sel = (np.arange(1, len(t) + 1) % every) == 0  # step numbers 1, 2, ... (runs start at step 0)
+    else:
+        k = np.floor(t / spec.sensor_interval + 1e-6)
+        sel = np.diff(np.concatenate([[-1.0], k])) > 0
     return dict(t=t[sel], names=names, p=np.asarray(p, np.float64).reshape(len(t), len(names))[sel]), every
+
+
+def _dt_range(hist: History) -> dict:
+    t = hist.array("t").astype(np.float64)
+    if t.size < 2:
+        return {}
+    dts = np.diff(t)
+    return dict(dt_min=float(dts.min()), dt_max=float(dts.max()), redone_chunks=int(hist.redone))
 
 
 def default_out_dir(spec: RunSpec, root: str = "runs") -> str:
@@ -182,7 +197,8 @@ def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, s
             snaps[-1] = final
         elif final["t"] > snaps[-1]["t"] + 0.5 * solver.dt:
             snaps.append(final)
-    sensors, every = sensor_series(spec, solver.dt, hist)
+    adaptive = solver.config.time_step.adaptive
+    sensors, every = sensor_series(spec, solver.dt, hist, adaptive)
     cg = hist.array("cg_iterations")
     steps = int(hist.array("t").shape[0])
     meta = dict(
@@ -199,10 +215,12 @@ def _write(out_dir, spec, solver, hist, state, chunk, snapshot_every, initial, s
         rho0=float(spec.scene.rho0),
         gravity=[float(g) for g in spec.scene.gravity],
         scene_info={k: v for k, v in spec.scene.info.items() if isinstance(v, (int, float, str, bool, type(None)))},
-        dt=float(solver.dt),
+        dt=float(solver.dt),  # the fixed step; an adaptive run's steps: dt_min, dt_max
+        adaptive_time_step=adaptive,
         n_fluid=int(spec.scene.n_fluid),
         n_wall=int(len(solver.walls.x)),
         steps=steps,
+        **(_dt_range(hist) if adaptive else {}),
         t_end=float(state.t) if state is not None else 0.0,
         chunk=int(chunk),
         snapshot_every=int(snapshot_every),
@@ -300,6 +318,7 @@ def load_checkpoint(path, solver, params):
 
 def _merge(first: History, then: History) -> History:
     out = History(wall_time=first.wall_time + then.wall_time, reallocations=first.reallocations + then.reallocations,
+                  redone=first.redone + then.redone,
                   warnings=first.warnings + then.warnings, snapshots=first.snapshots + then.snapshots)
     for k in set(first.diagnostics) | set(then.diagnostics):
         out.diagnostics[k] = first.diagnostics.get(k, []) + then.diagnostics.get(k, [])
@@ -394,8 +413,12 @@ def _run(spec, out_dir, progress, stream, resume_from=None, built=None):
         cb = printer
         printer.stream.write(
             f"{spec.name}: {spec.scene.dim}-D {spec.scene_name}, {spec.scene.n_fluid} fluid + {len(solver.walls.x)} wall "
-            f"particles, dt = {solver.dt:.4g} s, {total} steps in chunks of {chunk} (the first one compiles), "
-            f"a snapshot every {snapshot_every} chunk(s); output in {out_dir}"
+            f"particles, "
+            + (f"dt adaptive up to {solver.config.time_step.max_ratio:g} x {solver.dt:.4g} s, chunks of at most {chunk} steps "
+               f"(the first one compiles), a snapshot every {spec.output_interval:g} s" if solver.config.time_step.adaptive else
+               f"dt = {solver.dt:.4g} s, {total} steps in chunks of {chunk} (the first one compiles), "
+               f"a snapshot every {snapshot_every} chunk(s)")
+            + f"; output in {out_dir}"
             + (f"; resumed at step {done} (t = {float(state0.t):.4g} s)" if resume_from else "") + "\n")
         for w in build_warnings:
             printer.stream.write(f"warning: {w}\n")
@@ -409,8 +432,12 @@ def _run(spec, out_dir, progress, stream, resume_from=None, built=None):
     if resume_from is None:
         before.warnings = list(spec.warnings) + list(build_warnings)  # into the metadata with the run's own
     try:
-        state, hist = simulate(solver, state0, params, total - done, chunk=chunk, snapshot_every=snapshot_every,
-                               progress=cb, speed_limit=spec.speed_limit, checkpoint=checkpoint)
+        if solver.config.time_step.adaptive:
+            state, hist = simulate(solver, state0, params, chunk=chunk, progress=cb, speed_limit=spec.speed_limit,
+                                   checkpoint=checkpoint, until=spec.end_time, output_interval=spec.output_interval)
+        else:
+            state, hist = simulate(solver, state0, params, total - done, chunk=chunk, snapshot_every=snapshot_every,
+                                   progress=cb, speed_limit=spec.speed_limit, checkpoint=checkpoint)
     except RunFailed as e:
         status = "interrupted" if e.interrupted else "failed"
         _write(out_dir, spec, solver, _merge(before, e.history), e.state, chunk, snapshot_every, initial, status, error=e)

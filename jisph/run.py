@@ -52,6 +52,7 @@ class History:
     wall_time: float = 0.0
     compile_time: float = 0.0  # of wall_time: compiling chunks (the first of each size, each re-allocation's)
     reallocations: int = 0
+    redone: int = 0  # chunks run again at a shorter step (an adaptive time step, jisph.timestep)
     last_state: object = None  # the state after the last finished chunk (what an interrupted run keeps)
     warnings: list = field(default_factory=list)  # solver health, one line per chunk that had trouble
 
@@ -115,14 +116,23 @@ def rollout(step: Callable, state: State, params: Params, n_steps: int, chunk: i
 
 
 COURANT_LIMIT = 1.0  # a run fails once a particle moves more than this many smoothing lengths in one step
+MAX_REDOS = 4  # an adaptive run's chunk is run again at most this many times in a row at a shorter step
 SPEED_LIMIT = 3.0  # default: a run fails once a particle is faster than this multiple of the scene's velocity scale
 
 
-def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 100, snapshot_every: int = 1,
+def simulate(solver, state: State, params: Params, n_steps: int | None = None, chunk: int = 100, snapshot_every: int = 1,
              progress: Callable | None = None, speed_limit: float | None = SPEED_LIMIT,
-             checkpoint: Callable | None = None) -> tuple[State, History]:
-    """Advance ``n_steps`` steps in chunks of ``chunk`` (a last, shorter chunk makes up the rest: one
-    more compilation, 5-10 s for a dam break; whole chunks avoid it). Returns the final state and History.
+             checkpoint: Callable | None = None, *, until: float | None = None,
+             output_interval: float | None = None) -> tuple[State, History]:
+    """Advance ``n_steps`` steps, or to the time ``until`` (s), in chunks of ``chunk`` (a last, shorter
+    chunk makes up the rest: one more compilation, 5-10 s for a dam break; whole chunks avoid it).
+    Returns the final state and History.
+
+    Under ``Config.time_step`` adaptive (``jisph.timestep``) the run needs ``until``: every chunk has
+    ``chunk`` steps (fewer where one output interval is fewer steps at the largest dt), its dt chosen
+    before it from the speeds reached, the last ones fitted to end on ``until``; a snapshot is taken
+    at the first chunk end at or after every ``output_interval`` (s; default: at the end only). With the
+    fixed step, a snapshot is taken every ``snapshot_every`` chunks and at the end.
 
     ``speed_limit``: a particle faster than ``speed_limit * scene.velocity_scale`` (e.g. 3 x 2.5 sqrt(gH)
     in the dam break) means the run has gone unstable even if every value is still finite; the run
@@ -132,16 +142,33 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
     for ``jisph run --resume``). Ctrl-C (KeyboardInterrupt) between or inside chunks ends the run with
     ``RunFailed`` (``interrupted`` True) carrying the history and state of the last finished chunk.
     """
-    if chunk < 1 or n_steps < 0:
+    adaptive = solver.config.time_step.adaptive
+    if (n_steps is None) == (until is None):
+        raise ValueError("simulate: give n_steps or until (the end time), not both")
+    if adaptive and until is None:
+        raise ValueError("simulate: an adaptive time step (Config.time_step) runs to a time: give until, not n_steps")
+    if output_interval is not None and not output_interval > 0:
+        raise ValueError(f"simulate: output_interval must be > 0, got {output_interval}")
+    if until is not None and not adaptive:
+        n_steps = max(0, math.ceil((until - float(state.t)) / float(state.clock.dt) - 1e-9))
+    if chunk < 1 or (n_steps is not None and n_steps < 0):
         raise ValueError(f"simulate: chunk must be >= 1 and n_steps >= 0 (got chunk={chunk}, n_steps={n_steps})")
     # the parameters may differ from make_solver's (a fit, a sweep by hand): the same ranges hold
     check_h_over_dx(params.h_over_dx, solver.config)
     check_params(params, solver.scene, warn=False)
     hist = History()
     t0 = time.perf_counter()
-    sizes = [chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else [])
+    if adaptive:
+        from .timestep import Adaptive
+
+        chooser = Adaptive(solver, float(params.h_over_dx) * float(solver.scene.dx), chunk)
+        if output_interval is not None:  # at most one output interval per chunk at the largest step
+            chooser.steps = min(chunk, max(1, int(output_interval / chooser.dt_max)))
+        plan = _AdaptivePlan(chooser, until, output_interval)
+    else:
+        plan = _FixedPlan([chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else []), snapshot_every)
     try:
-        return _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0)
+        return _chunks(solver, state, params, plan, progress, speed_limit, checkpoint, hist, t0)
     except KeyboardInterrupt:
         hist.wall_time = time.perf_counter() - t0
         st = hist.last_state if hist.last_state is not None else state
@@ -149,6 +176,59 @@ def simulate(solver, state: State, params: Params, n_steps: int, chunk: int = 10
                         f"there", hist, st)
         err.interrupted = True
         raise err from None
+
+
+class _FixedPlan:
+    """Chunks of the given sizes at the state's own dt; a snapshot every ``every`` chunks and at the end."""
+
+    def __init__(self, sizes, every):
+        self.sizes, self.every, self.k = sizes, every, 0
+
+    def next(self, state, speed):
+        return (self.sizes[self.k], None) if self.k < len(self.sizes) else None
+
+    def redo(self, state, diag):
+        return False
+
+    def done(self, state):  # the chunk was kept: is a snapshot due?
+        self.k += 1
+        return bool(self.every) and (self.k % self.every == 0 or self.k == len(self.sizes))
+
+
+class _AdaptivePlan:
+    """Chunks of ``chooser.steps`` steps, each at the dt ``chooser`` (jisph.timestep.Adaptive) picks,
+    the last ones fitted to end on ``until``; a snapshot at the first chunk end at or after each
+    output time, and at the end."""
+
+    def __init__(self, chooser, until, output_interval):
+        self.chooser, self.until, self.interval = chooser, float(until), output_interval
+        self.tol = 1e-6 * max(abs(self.until), 1e-9)
+        self.next_out = None
+
+    def next(self, state, speed):
+        t = float(state.t)
+        if self.next_out is None:
+            self.next_out = self._after(t)
+        if t >= self.until - self.tol:
+            return None
+        dt = self.chooser.proposal(t, speed, float(state.clock.dt))  # the last chunk's dt (the fixed one at first)
+        return self.chooser.steps, self.chooser.fitted(t, dt, self.until)
+
+    def _after(self, t):
+        if self.interval is None:
+            return self.until
+        return min((math.floor(t / self.interval + 1e-6) + 1) * self.interval, self.until)
+
+    def redo(self, state, diag):
+        """The chunk just run from ``state`` went too fast for its dt (run it again at the dt its speed asks)."""
+        return self.chooser.too_fast(float(np.max(np.asarray(diag.max_speed))), float(state.clock.dt))
+
+    def done(self, state):
+        t = float(state.t)
+        if t < self.next_out - self.tol and t < self.until - self.tol:
+            return False
+        self.next_out = self._after(t)
+        return True
 
 
 def _first_non_finite(solver, state, params, n):
@@ -174,13 +254,17 @@ def extra_slots(state, tries: int) -> int:
     return max(4, math.ceil(0.1 * int(state.nbrs.idx.shape[1]))) * 2 ** (tries - 1)
 
 
-def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed_limit, checkpoint, hist, t0):
-    n_chunks = len(sizes)
-    k = 0
-    tries = 0
+def _chunks(solver, state, params, plan, progress, speed_limit, checkpoint, hist, t0):
+    from .timestep import with_dt
+
+    tries = redos = 0
     hist.last_state = state
-    while k < n_chunks:
-        run_chunk = make_chunk(solver.step, sizes[k])
+    speed = float(np.max(np.linalg.norm(np.asarray(state.u), axis=-1), initial=0.0))  # the fastest so far
+    while (todo := plan.next(state, speed)) is not None:
+        size, dt = todo
+        if dt is not None:
+            state = with_dt(state, dt)
+        run_chunk = make_chunk(solver.step, size)
         tc = time.perf_counter()
         run_chunk.lower(state, params).compile()  # cached after the first time: timed apart from the run
         hist.compile_time += time.perf_counter() - tc
@@ -197,6 +281,12 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
             hist.reallocations += 1
             continue
         tries = 0
+        if redos < MAX_REDOS and plan.redo(state, diag):  # the flow sped up within the chunk: again, at a shorter step
+            speed = float(np.max(np.asarray(diag.max_speed)))
+            redos += 1
+            hist.redone += 1
+            continue
+        redos = 0
         if not bool(jnp.all(diag.finite)):
             bad = int(np.argmin(np.asarray(diag.finite)))
             hist.wall_time = time.perf_counter() - t0
@@ -206,13 +296,14 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
                 f"non-finite values at step {int(state.step) + bad + 1} (t = {float(diag.t[bad]):.6g} s): "
                 f"{len(which)} fluid particle(s) non-finite after that step, e.g. {named}; "
                 f"output kept up to t = {float(state.t):.6g} s", hist, state)
-        courant = np.asarray(diag.max_speed) * solver.dt / (float(params.h_over_dx) * float(solver.scene.dx))
+        dt = float(state.clock.dt)
+        courant = np.asarray(diag.max_speed) * dt / (float(params.h_over_dx) * float(solver.scene.dx))
         if courant.max() > COURANT_LIMIT:
             bad = int(np.argmax(courant > COURANT_LIMIT))
             hist.wall_time = time.perf_counter() - t0
             raise RunFailed(
                 f"Courant number {courant[bad]:.3g} = |u|max dt / h above {COURANT_LIMIT:g} at step {int(state.step) + bad + 1} "
-                f"(t = {float(diag.t[bad]):.6g} s, |u|max {float(diag.max_speed[bad]):.3g} m/s, dt {solver.dt:.4g} s): "
+                f"(t = {float(diag.t[bad]):.6g} s, |u|max {float(diag.max_speed[bad]):.3g} m/s, dt {dt:.4g} s): "
                 f"particles cross a smoothing length per step; output kept up to t = {float(state.t):.6g} s", hist, state)
         if speed_limit is not None:
             u_max = speed_limit * float(solver.scene.velocity_scale)
@@ -233,10 +324,11 @@ def _chunks(solver, state, params, chunk, sizes, snapshot_every, progress, speed
         if solver.scene.free_surface and int(jnp.min(diag.n_surface)) == 0:  # a closed box has none by design
             hist.warnings.append(f"t = {float(new.t):.4g} s: no free-surface particle (the PPE has no Dirichlet row)")
         state = new
+        # the next dt from the speeds at the chunk's end (a resumed run sees the same state)
+        speed = float(np.max(np.linalg.norm(np.asarray(state.u), axis=-1), initial=0.0))
         hist.append(diag)
         hist.last_state = state
-        k += 1
-        if snapshot_every and (k % snapshot_every == 0 or k == n_chunks):
+        if plan.done(state):
             hist.snapshots.append(dict(t=float(state.t), x=np.asarray(state.x), u=np.asarray(state.u), p=np.asarray(state.p),
                                        p_wall=np.asarray(state.p_wall)))
             if checkpoint is not None:

@@ -26,8 +26,11 @@ A scene file names a scene builder and sets what the run needs::
     name = "pseudo_neumann"     # boundary = "pseudo_neumann" in [config] for its defaults
     marker = "plain"
 
-    [config.ppe]                # option tables: ppe, surface, walls, guard (see `jisph scenes`)
-    tol = 1e-5
+    [config.ppe]                # option tables: ppe, surface, walls, guard, packing, time_step
+    tol = 1e-5                  # (see `jisph scenes`)
+
+    [config.time_step]          # a step chosen per chunk from the speeds reached (jisph.timestep)
+    adaptive = true
 
     [params]                    # h_over_dx, marker_scale, relaxation_time, sound_speed (jisph.default_params;
     h_over_dx = 1.3             # marker_scale defaults to 1 under mvmrg, 2 under pseudo_neumann)

@@ -78,3 +78,18 @@ def x64():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", previous)
+
+
+def run_interrupted(spec, out_dir, after=0.1):
+    """``jisph.driver.run_spec`` stopped as by Ctrl-C at the first chunk end past ``after`` seconds of
+    simulated time; returns the RunFailed it raised (the output and checkpoint are in ``out_dir``)."""
+    import jisph
+    from jisph import driver
+
+    def ctrl_c(state, diag, elapsed):
+        if float(state.t) > after:
+            raise KeyboardInterrupt
+
+    with pytest.raises(jisph.RunFailed) as err:
+        driver.run_spec(spec, out_dir, progress=ctrl_c)
+    return err.value

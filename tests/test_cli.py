@@ -14,6 +14,8 @@ from jisph.cli import main
 from jisph.io import read_run, read_sensors_csv
 from jisph.scenefile import build, load_scene_file
 
+from conftest import run_interrupted
+
 DEPTH = 0.2
 END = 0.05
 SENSOR_INTERVAL = 0.013
@@ -264,14 +266,7 @@ def test_an_interrupted_run_resumes_to_the_result_of_an_uninterrupted_one(tmp_pa
 
     spec = load_scene_file("lobovsky", RESUME)
     cut = str(tmp_path / "cut")
-
-    def ctrl_c(state, diag, elapsed):
-        if float(state.t) > 0.1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(jisph.RunFailed) as err:
-        driver.run_spec(spec, cut, progress=ctrl_c)
-    assert err.value.interrupted and os.path.exists(os.path.join(cut, driver.CHECKPOINT))
+    assert run_interrupted(spec, cut).interrupted and os.path.exists(os.path.join(cut, driver.CHECKPOINT))
     part = read_run(cut)
     assert part["metadata"]["status"] == "interrupted" and 0.1 < part["snapshots"][-1]["t"] < 0.2
 
@@ -288,3 +283,28 @@ def test_an_interrupted_run_resumes_to_the_result_of_an_uninterrupted_one(tmp_pa
     assert main(["run", "--resume", cut, "--quiet"]) == 2
     assert "no checkpoint.npz" in capsys.readouterr().err
     assert main(["run", "lobovsky", "--resume", cut]) == 2
+
+
+def test_an_adaptive_run_ends_on_its_end_time_samples_its_sensors_in_time_and_resumes_bit_for_bit(tmp_path):
+    """`config.time_step.adaptive = true` in a scene file: the gated dam break at dx 40 mm to 0.2 s
+    ends at 0.2 s, its sensors sampled at the first step at or after each 0.01 s, its steps' range
+    in the metadata; stopped after 0.1 s and resumed, it ends as the uninterrupted run, bit for bit."""
+    sets = RESUME + ["config.time_step.adaptive=true"]
+    whole = str(tmp_path / "whole")
+    assert main(["run", "lobovsky", "--set", *sets, "--out", whole, "--quiet"]) == 0
+    a = read_run(whole)
+    meta = a["metadata"]
+    assert meta["adaptive_time_step"] and meta["t_end"] == pytest.approx(0.2, rel=1e-5)
+    assert meta["dt"] < meta["dt_max"] <= 2.0 * meta["dt"] * (1 + 1e-5)  # the flow is slower than the scale
+    t = a["sensors"]["t"]
+    k = np.floor(t / 0.01 + 1e-6)
+    assert np.all(np.diff(k) == 1) and k[0] == 0 and k[-1] == 20  # one sample per interval
+    assert np.all(t - 0.01 * k < meta["dt_max"] * (1 + 1e-5) + 1e-9)  # the first step at or after it
+
+    cut = str(tmp_path / "cut")
+    run_interrupted(load_scene_file("lobovsky", sets), cut)
+    assert main(["run", "--resume", cut, "--quiet"]) == 0
+    b = read_run(cut)
+    assert [s["t"] for s in a["snapshots"]] == [s["t"] for s in b["snapshots"]]
+    np.testing.assert_array_equal(a["snapshots"][-1]["x"], b["snapshots"][-1]["x"])
+    np.testing.assert_array_equal(a["sensors"]["p"], b["sensors"]["p"])

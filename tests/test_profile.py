@@ -55,8 +55,11 @@ def test_the_profile_sums_a_traced_chunk_by_stage(tmp_path):
     by_stage, by_op = prof.profile_chunk(run, state, params, 3, str(tmp_path / "trace"))
     total = sum(by_stage.values())
     assert total > 0
-    assert by_stage["solve"] > 0 and by_stage["neighbours"] > 0 and by_stage["pairs"] > 0
-    # almost every thunk is attributed to a stage (the chunk's own loop and copies are not)
-    assert by_stage.get("(outside)", 0.0) < 0.2 * total
+    assert by_stage["solve"] > 0 and by_stage["neighbours"] > 0 and by_stage["pairs"] > 0, dict(by_stage)
+    # almost every thunk is attributed to a stage (the chunk's own loop and copies are not); a
+    # thunk's time swells when the other worker takes its core, so each stage's least of two traces
+    again, _ = prof.profile_chunk(run, state, params, 3, str(tmp_path / "again"))
+    least = {k: min(by_stage.get(k, 0.0), again.get(k, 0.0)) for k in set(by_stage) | set(again)}
+    assert least.get("(outside)", 0.0) < 0.2 * sum(least.values()), (dict(by_stage), dict(again))
     assert set(by_stage) <= set(STAGES) | {"(outside)"}
     assert abs(sum(sum(c.values()) for c in by_op.values()) - total) < 1e-6 * total

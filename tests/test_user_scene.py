@@ -7,11 +7,12 @@ import re
 import numpy as np
 import pytest
 
-import jisph
 from jisph import driver
 from jisph.cli import main
 from jisph.io import read_run
 from jisph.scenefile import SceneFileError, load_scene_file
+
+from conftest import run_interrupted
 
 README = os.path.join(os.path.dirname(__file__), "..", "README.md")
 SETTINGS = ["parameters.dx=0.04", "end_time=0.3", "output_interval=0.1"]
@@ -71,13 +72,7 @@ def test_a_scene_file_names_the_builder_relative_to_itself(scene_file, tmp_path,
 def test_a_user_scene_resumes_from_another_directory(scene_file, tmp_path, monkeypatch):
     spec = load_scene_file(f"{scene_file}:column", SETTINGS)
     cut = str(tmp_path / "cut")
-
-    def ctrl_c(state, diag, elapsed):
-        if float(state.t) > 0.1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(jisph.RunFailed):
-        driver.run_spec(spec, cut, progress=ctrl_c)
+    run_interrupted(spec, cut)
     assert os.path.exists(os.path.join(cut, driver.CHECKPOINT))
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
