@@ -264,7 +264,8 @@ def save_checkpoint(path, state, hist: History, layout: dict):
         for k, v in sn.items():
             arrays[f"snap{i}_{k}"] = np.asarray(v)
     info = dict(layout, n_snapshots=len(hist.snapshots), wall_time=hist.wall_time, reallocations=hist.reallocations,
-                warnings=hist.warnings, cell_capacity=int(state.nbrs.cell_capacity))
+                warnings=hist.warnings, cell_capacity=int(state.nbrs.cell_capacity),
+                wall_rows_shape=[int(v) for v in state.nbrs.wall_rows_shape])
     arrays["info"] = np.frombuffer(json.dumps(info).encode(), dtype=np.uint8)
     tmp = path + ".tmp.npz"
     np.savez(tmp, **arrays)
@@ -293,7 +294,8 @@ def load_checkpoint(path, solver, params):
                          f"{state.x.shape[0]}: not a checkpoint of this run")
     nbrs = state.nbrs.set(idx=jnp.asarray(d["nbrs_idx"]), reference_position=jnp.asarray(d["nbrs_reference"]),
                           overflow=jnp.asarray(d["nbrs_overflow"]), cell_capacity=info["cell_capacity"],
-                          wall_rows=jnp.asarray(d["nbrs_wall_rows"]), wall_idx=jnp.asarray(d["nbrs_wall_idx"]))
+                          wall_rows=jnp.asarray(d["nbrs_wall_rows"]), wall_idx=jnp.asarray(d["nbrs_wall_idx"]),
+                          wall_rows_shape=tuple(info.get("wall_rows_shape", state.nbrs.wall_rows_shape)))
     state = state.__class__(x=jnp.asarray(d["x"]), u=jnp.asarray(d["u"]), p=jnp.asarray(d["p"]),
                             p_wall=jnp.asarray(d["p_wall"]), t=jnp.asarray(d["t"]), step=jnp.asarray(d["step"]),
                             nbrs=nbrs, surface=jnp.asarray(d["surface"]), multigrid=state.multigrid,

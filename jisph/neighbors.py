@@ -35,12 +35,14 @@ from .space import displacement
 @dataclasses.dataclass(frozen=True)
 class NeighborList:
     """``idx`` (n_rows, capacity): neighbour indices into the points, padded with n_points. With
-    ``n_rows`` set, the points beyond the rows are walls, and the wall table lists them again:
-    ``wall_rows`` (R,) the rows that list a wall, ascending, padded with n_rows, and ``wall_idx``
-    (R, wall_capacity) their walls (in ``idx``'s order), padded with n_points (both empty without
-    ``n_rows``). ``reference_position``: the points at the last build;
-    ``overflow``: a capacity was exceeded at the last build; ``cell_capacity``: points a cell may
-    hold (static)."""
+    ``n_rows`` set, the points beyond the rows are walls, and the wall table lists them again in
+    pieces of a fixed width: ``wall_rows`` (P,) the row of each piece, ascending, padded with n_rows,
+    and ``wall_idx`` (P, width) its walls (in ``idx``'s order: a row with more walls than the width
+    has consecutive pieces), padded with n_points (both empty without ``n_rows``). So the table's
+    slots follow the real wall pairs, not the most walls any row lists (``split_wall_rows``).
+    ``reference_position``: the points at the last build; ``overflow``: a capacity was exceeded at the
+    last build; ``cell_capacity``: points a cell may hold; ``wall_rows_shape``: (rows, walls) of the
+    per-row table the pieces are cut from (both static)."""
 
     idx: jnp.ndarray
     reference_position: jnp.ndarray
@@ -49,6 +51,7 @@ class NeighborList:
     wall_rows: jnp.ndarray = None
     wall_idx: jnp.ndarray = None
     backend: object = None  # the jax-md backend's own list (jisph.neighbors_jax_md); None here
+    wall_rows_shape: tuple = (0, 0)
 
     @property
     def did_buffer_overflow(self):
@@ -64,7 +67,42 @@ class NeighborList:
 
 jax.tree_util.register_dataclass(NeighborList, data_fields=["idx", "reference_position", "overflow", "wall_rows", "wall_idx",
                                                                 "backend"],
-                                 meta_fields=["cell_capacity"])
+                                 meta_fields=["cell_capacity", "wall_rows_shape"])
+
+
+def split_wall_rows(wall_rows, wall_idx, n_pieces: int, width: int, n_rows: int, n_points: int):
+    """Cut a per-row wall table (``wall_rows`` (R,), ``wall_idx`` (R, K), each row's walls first,
+    padded with n_rows / n_points) into ``n_pieces`` pieces of ``width`` walls: a row with c walls
+    takes ceil(c / width) consecutive pieces. Returns (rows (n_pieces,), idx (n_pieces, width), over:
+    more pieces were needed). A 3-D dam break's rows list 34 walls on average and a corner row 113:
+    by rows, 157 247 wall pairs took 6300 x 125 slots."""
+    R, K = wall_idx.shape
+    count = jnp.sum(wall_idx < n_points, axis=1)
+    pieces = -(-count // width)
+    end = jnp.cumsum(pieces)
+    j = jnp.arange(n_pieces, dtype=end.dtype)
+    r = jnp.minimum(jnp.searchsorted(end, j, side="right"), R - 1)  # the row of piece j
+    valid = j < end[-1]
+    first = (j - (end[r] - pieces[r])) * width  # the piece's first slot in its row
+    k_pad = -(-K // width) * width
+    padded = jnp.pad(wall_idx, ((0, 0), (0, k_pad - K)), constant_values=n_points)
+    slot = jnp.minimum(first[:, None] + jnp.arange(width), k_pad - 1)
+    idx = jnp.where(valid[:, None], padded[r[:, None], slot], n_points)
+    return jnp.where(valid, wall_rows[r], n_rows).astype(jnp.int32), idx.astype(jnp.int32), end[-1] > n_pieces
+
+
+WALL_PIECE_WIDTH = 8  # walls per piece of the wall table (docs/results.md, throughput: 4, 8, 16 and 40 timed)
+
+
+def piece_shape(n_walls: np.ndarray, wall_rows_capacity: int, wall_capacity: int, extra_capacity: int):
+    """(pieces, width) of the wall table for the walls per row ``n_walls`` now: WALL_PIECE_WIDTH (at
+    most ``wall_capacity``) and room for twice the pieces now plus 16 ``extra_capacity`` (as for the
+    rows), at most what the per-row table can fill."""
+    listed = n_walls[n_walls > 0]
+    width = max(1, min(wall_capacity, WALL_PIECE_WIDTH))
+    now = int(np.sum(-(-listed // width)))
+    most = wall_rows_capacity * -(-wall_capacity // width)
+    return min(most, 2 * now + 16 * extra_capacity + 8), width
 
 
 class NeighborSearch(NamedTuple):
@@ -133,7 +171,7 @@ class NeighborSearch(NamedTuple):
             rows_in = jax.ops.segment_sum(jnp.ones(m, jnp.int32), lin[:m], num_segments=n_cells)[lin_n]  # (m, C)
         return order, st, keep, cell_over, rows_in
 
-    def _build(self, points, capacity, cell_capacity, wall_shape=(0, 0)):
+    def _build(self, points, capacity, cell_capacity, wall_shape=(0, 0, 0, 0)):
         n = points.shape[0]
         m = self._rows(n)
         order, st, keep, cell_over, rows_in = self._candidates(points, cell_capacity)
@@ -143,21 +181,22 @@ class NeighborSearch(NamedTuple):
         if rows_in is None:
             empty = jnp.zeros((0,), jnp.int32)
             return NeighborList(idx, points, jnp.any(total > capacity) | cell_over, cell_capacity, empty, empty.reshape(0, 0))
+        n_wall_rows, wall_capacity, n_pieces, width = wall_shape
         # the wall table: each cell's word less its row bits, compacted for the rows that list a wall
         first_bit = 32 * jnp.arange(per_group, dtype=jnp.int32)  # slot of each word's bit 0
         n_low = jnp.clip(jnp.repeat(rows_in, per_group, axis=1) - jnp.tile(first_bit, rows_in.shape[1]), 0, 32)
         low = jnp.where(n_low >= 32, jnp.uint32(0xFFFFFFFF), (jnp.uint32(1) << n_low.astype(jnp.uint32)) - jnp.uint32(1))
         wall_words = words & ~low
         n_walls = jnp.sum(lax.population_count(wall_words).astype(jnp.int32), axis=1)
-        n_wall_rows, wall_capacity = wall_shape
         has = n_walls > 0
         wall_rows = jnp.nonzero(has, size=n_wall_rows, fill_value=m)[0].astype(jnp.int32)
         pick = lambda v: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])[wall_rows]  # padding row: no walls
         w_cell, w_slot, w_filled, _ = select_words(pick(wall_words), wall_capacity, per_group)
         wall_idx = jnp.where(w_filled, order[jnp.clip(jnp.take_along_axis(pick(st), w_cell, axis=1) + w_slot, 0, n - 1)], n)
+        wall_rows, wall_idx, pieces_over = split_wall_rows(wall_rows, wall_idx, n_pieces, width, m, n)
         over = (jnp.any(total > capacity) | cell_over | (jnp.sum(has) > n_wall_rows)
-                | (jnp.max(n_walls) > wall_capacity))
-        return NeighborList(idx, points, over, cell_capacity, wall_rows, wall_idx)
+                | (jnp.max(n_walls) > wall_capacity) | pieces_over)
+        return NeighborList(idx, points, over, cell_capacity, wall_rows, wall_idx, wall_rows_shape=(n_wall_rows, wall_capacity))
 
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
         """A list sized for ``points`` (outside jit): capacities = the largest current counts times
@@ -171,24 +210,27 @@ class NeighborSearch(NamedTuple):
         _, per_cell = np.unique(c, axis=0, return_counts=True)
         cell_capacity = int(math.ceil(per_cell.max() * self.capacity_multiplier)) + 1 + extra_capacity // 4
         m = self._rows(n)
-        most, most_walls, wall_rows = (int(v) for v in _most_neighbours(self, points, cell_capacity)) if m else (0, 0, 0)
+        most, n_walls = _most_neighbours(self, points, cell_capacity) if m else (0, np.zeros(0, np.int32))
+        most, n_walls = int(most), np.asarray(n_walls)
         capacity = max(1, int(math.ceil(most * self.capacity_multiplier)) + extra_capacity)
-        wall_shape = (0, 0)
+        wall_shape = (0, 0, 0, 0)
         if self.n_rows is not None:
-            wall_shape = (min(m, 2 * wall_rows + 16 * extra_capacity + 8),
-                          min(capacity, max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
+            wall_rows, most_walls = int(np.sum(n_walls > 0)), int(n_walls.max(initial=0))
+            per_row = (min(m, 2 * wall_rows + 16 * extra_capacity + 8),
+                       min(capacity, max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
+            wall_shape = per_row + piece_shape(n_walls, *per_row, extra_capacity)
         return _build(self, points, capacity, cell_capacity, wall_shape)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: the same list if no point moved more than skin/2 since the last build, else a
         rebuild with the same capacities."""
         moved = jnp.max(jnp.sum(displacement(self.space, points, nbrs.reference_position) ** 2, -1)) > (0.5 * self.skin) ** 2
-        cap, cell_cap, wall_shape = nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape
+        cap, cell_cap, wall_shape = nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_rows_shape + nbrs.wall_idx.shape
         return jax.lax.cond(moved, lambda p: self._build(p, cap, cell_cap, wall_shape), lambda p: nbrs, points)
 
     def rebuild(self, points, nbrs: NeighborList) -> NeighborList:
         """Inside jit: always rebuild (same capacities); for benchmarks."""
-        return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_idx.shape)
+        return self._build(points, nbrs.idx.shape[1], nbrs.cell_capacity, nbrs.wall_rows_shape + nbrs.wall_idx.shape)
 
 
 def sort_by_cell(lin, n_cells: int):
@@ -292,15 +334,15 @@ def select_words(words, capacity: int, per_group: int):
 
 @functools.partial(jax.jit, static_argnums=(0, 2))
 def _most_neighbours(search: NeighborSearch, points, cell_capacity):
-    """The most candidates within cutoff + skin of any row, the most of them walls and the rows that
-    have a wall candidate (sizes the list in ``allocate``); jitted once per search and shapes (run op
+    """The most candidates within cutoff + skin of any row, and each row's wall candidates (they size
+    the list in ``allocate``); jitted once per search and shapes (run op
     by op it took ~5 s of every solver's set-up)."""
     _, _, keep, _, rows_in = search._candidates(points, cell_capacity)
     if rows_in is None:
         n_walls = jnp.zeros(keep.shape[0], jnp.int32)
     else:
         n_walls = jnp.sum(keep & (jnp.arange(keep.shape[2]) >= rows_in[..., None]), axis=(1, 2))
-    return jnp.max(jnp.sum(keep, axis=(1, 2))), jnp.max(n_walls), jnp.sum(n_walls > 0)
+    return jnp.max(jnp.sum(keep, axis=(1, 2))), n_walls
 
 
 @functools.partial(jax.jit, static_argnums=(0, 2, 3, 4))

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .neighbors import NeighborList
+from .neighbors import NeighborList, piece_shape, split_wall_rows
 
 
 class JaxMdSearch(NamedTuple):
@@ -57,16 +57,18 @@ class JaxMdSearch(NamedTuple):
         m = self.n_rows
         idx = jm.idx[:m]
         is_wall = (idx >= m) & (idx < n)
-        n_wall_rows, wall_capacity = wall_shape
+        n_wall_rows, wall_capacity, n_pieces, width = wall_shape
         has = jnp.any(is_wall, axis=1)
         wall_rows = jnp.nonzero(has, size=n_wall_rows, fill_value=m)[0].astype(jnp.int32)
         pick = jnp.concatenate([is_wall, jnp.zeros((1, idx.shape[1]), bool)])[wall_rows]
         ids = jnp.concatenate([idx, jnp.full((1, idx.shape[1]), n, idx.dtype)])[wall_rows]
         order = jnp.argsort(~pick, axis=1, stable=True)[:, :wall_capacity]  # a row's walls first, in list order
         wall_idx = jnp.where(jnp.take_along_axis(pick, order, 1), jnp.take_along_axis(ids, order, 1), n)
+        wall_rows, wall_idx, pieces_over = split_wall_rows(wall_rows, wall_idx.astype(jnp.int32), n_pieces, width, m, n)
         over = (jm.did_buffer_overflow | (jnp.sum(has) > n_wall_rows)
-                | (jnp.max(jnp.sum(is_wall, 1)) > wall_capacity))
-        return NeighborList(idx.astype(jnp.int32), points, over, 0, wall_rows, wall_idx.astype(jnp.int32), backend=jm)
+                | (jnp.max(jnp.sum(is_wall, 1)) > wall_capacity) | pieces_over)
+        return NeighborList(idx.astype(jnp.int32), points, over, 0, wall_rows, wall_idx, backend=jm,
+                            wall_rows_shape=(n_wall_rows, wall_capacity))
 
     def allocate(self, points, extra_capacity: int = 0) -> NeighborList:
         points = jnp.asarray(points)
@@ -75,8 +77,9 @@ class JaxMdSearch(NamedTuple):
         n = points.shape[0]
         walls = (idx >= self.n_rows) & (idx < n)
         wall_rows, most_walls = int(walls.any(1).sum()), int(walls.sum(1).max(initial=0))
-        wall_shape = (min(self.n_rows, 2 * wall_rows + 16 * extra_capacity + 8),
-                      min(idx.shape[1], max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
+        per_row = (min(self.n_rows, 2 * wall_rows + 16 * extra_capacity + 8),
+                   min(idx.shape[1], max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
+        wall_shape = per_row + piece_shape(walls.sum(1), *per_row, extra_capacity)
         return jax.jit(self._ours, static_argnums=(2,))(jm, points, wall_shape)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:
@@ -84,7 +87,7 @@ class JaxMdSearch(NamedTuple):
         again only after a rebuild."""
         jm = self._fns().update(self._box(points), nbrs.backend)
         rebuilt = jnp.any(jm.reference_position != nbrs.backend.reference_position)
-        return lax.cond(rebuilt, lambda: self._ours(jm, points, nbrs.wall_idx.shape),
+        return lax.cond(rebuilt, lambda: self._ours(jm, points, nbrs.wall_rows_shape + nbrs.wall_idx.shape),
                         lambda: nbrs.set(backend=jm, overflow=nbrs.overflow | jm.did_buffer_overflow))
 
     def rebuild(self, points, nbrs: NeighborList) -> NeighborList:
@@ -92,7 +95,7 @@ class JaxMdSearch(NamedTuple):
         reference lies more than skin/2 away: it is moved by half the box along axis 0."""
         far = nbrs.backend.reference_position.at[:, 0].add(0.5 * self.side[0])
         jm = self._fns().update(self._box(points), nbrs.backend.set(reference_position=far))
-        return self._ours(jm, points, nbrs.wall_idx.shape)
+        return self._ours(jm, points, nbrs.wall_rows_shape + nbrs.wall_idx.shape)
 
 
 def make_jax_md_search(lo, hi, cutoff: float, skin: float, capacity_multiplier: float = 1.3,

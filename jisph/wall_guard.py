@@ -82,9 +82,13 @@ class Guard:
             behind = -jnp.sum(n_pair * displacement(self.space, x_new[:, None, :], sp_pair), -1)  # > 0: behind the surface plane
             behind_all = behind
             behind = jnp.where(in_cell, behind, -jnp.inf)
+            # a row's walls may span several pieces of the table: the deepest over the row, taken
+            # from the first piece that holds it
             k_in = jnp.argmax(behind, axis=1)
-            depth_in = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
+            depth_piece = jnp.take_along_axis(behind, k_in[:, None], 1)[:, 0]
+            depth_in = table.over_row(depth_piece)
             inside = depth_in > 0
+            win = table.first_of_row(depth_piece == depth_in)
             # The tip of a sharp convex corner lies in no wall particle's cell (a 90-degree wedge at dx
             # 20 mm: the top half spacing of its apex; a particle ended a step 0.27 mm inside it). There
             # the solid is the intersection of the faces' half-planes: a particle behind the surface
@@ -92,15 +96,20 @@ class Guard:
             # degrees (a corner, not a curved face: on a curve of radius R they differ by about 2 dx / R
             # there), is inside; it goes out through the plane it is least behind.
             near_w = walls_j & (jnp.sum(off_new**2, -1) < (2.0 * dx) ** 2)
-            n_mean = ops.pair_sum(near_w.astype(n_pair.dtype), n_pair)
+            n_mean = table.row_sum(ops.pair_sum(near_w.astype(n_pair.dtype), n_pair))
             n_mean = n_mean / jnp.sqrt(jnp.sum(n_mean**2, -1, keepdims=True) + 1e-12)
             corner = jnp.any(near_w & (jnp.sum(n_pair * n_mean[:, None, :], -1) < math.cos(math.radians(30.0))), axis=1)
-            tip_inside = corner & ~inside & jnp.all(~near_w | (behind_all > 0), axis=1) & jnp.any(near_w, axis=1)
-            k_tip = jnp.argmin(jnp.where(near_w, behind_all, jnp.inf), axis=1)
-            depth_tip = jnp.take_along_axis(jnp.where(near_w, behind_all, 0.0), k_tip[:, None], 1)[:, 0]
+            row_any = lambda v: table.over_row(v.astype(jnp.int32)) > 0  # noqa: E731
+            tip_inside = (row_any(corner) & ~inside & ~row_any(~jnp.all(~near_w | (behind_all > 0), axis=1))
+                          & row_any(jnp.any(near_w, axis=1)))
+            least = jnp.where(near_w, behind_all, jnp.inf)
+            k_tip = jnp.argmin(least, axis=1)
+            tip_piece = jnp.take_along_axis(least, k_tip[:, None], 1)[:, 0]
+            depth_tip = table.over_row(tip_piece, "min")
+            win = jnp.where(tip_inside, table.first_of_row(tip_piece == depth_tip), win)
             k_in = jnp.where(tip_inside, k_tip, k_in)
             depth_in = jnp.where(tip_inside, depth_tip, depth_in)
-            inside = inside | tip_inside
+            inside = (inside | tip_inside) & win  # on the one piece that moves the row
             depth_in = jnp.where(inside, depth_in, 0.0)  # no -inf in the branch not taken
             n_in = jnp.take_along_axis(n_pair, k_in[:, None, None], 1)[:, 0]
             uw1_in = ops.gather(uw1, jnp.take_along_axis(table.idx, k_in[:, None], 1)[:, 0])

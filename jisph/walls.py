@@ -107,10 +107,12 @@ class WallGeometry:
 
 
 class WallTable(NamedTuple):
-    """The rows that list a wall neighbour (``rows``, R of them, padded with n_fluid) and those walls
-    (``idx`` into the wall arrays, (R, Kw), padding n_wall). Everything that concerns wall pairs only
-    runs over it instead of over every row's K slots (2-D dam break at dx 5 mm: 702 of 7200 rows list
-    a wall, 6210 wall pairs against 288k slots)."""
+    """The rows that list a wall neighbour (``rows``, R pieces, padded with n_fluid) and those walls
+    (``idx`` into the wall arrays, (R, Kw), padding n_wall): a row with more walls than the width Kw
+    spans consecutive pieces (``jisph.neighbors.split_wall_rows``). Everything that concerns wall pairs
+    only runs over it instead of over every row's K slots (2-D dam break at dx 5 mm: 702 of 7200 rows
+    list a wall, 6210 wall pairs against 288k slots). Sums over a row's walls go through ``to_rows``
+    (or ``row_sum``), its max or min through ``over_row``."""
 
     rows: jnp.ndarray  # (R,)
     real: jnp.ndarray  # (R, Kw) a wall pair, not padding
@@ -132,6 +134,20 @@ class WallTable(NamedTuple):
     def at_walls(self, v):
         """Wall values for the table's pairs."""
         return ops.gather(v, self.idx)
+
+    def over_row(self, piece_values, how="max"):
+        """Each piece's row's max (or "min") of per-piece values (R,): a row may span several pieces."""
+        reduce = jax.ops.segment_max if how == "max" else jax.ops.segment_min
+        return reduce(piece_values, self.rows, num_segments=self.n_fluid + 1, indices_are_sorted=True)[self.rows]
+
+    def row_sum(self, piece_values):
+        """Each piece's row's sum of per-piece values (R, ...)."""
+        return self.at_rows(jnp.concatenate([self.to_rows(piece_values), jnp.zeros_like(piece_values[:1])]))
+
+    def first_of_row(self, chosen):
+        """The first piece of each row among the pieces ``chosen`` (R,) bool."""
+        j = jnp.arange(self.rows.shape[0])
+        return chosen & (self.over_row(jnp.where(chosen, j, j.shape[0]), "min") == j)
 
     def to_walls(self, pair_values):
         """Sums over the table's pairs of each wall particle."""

@@ -61,9 +61,9 @@ def test_rows_for_the_first_points_only_and_points_outside_the_grid():
 
 
 def test_the_wall_table_lists_each_rows_walls():
-    """Points beyond the rows are walls: ``wall_rows`` are exactly the rows listing a wall, and
-    ``wall_idx`` their walls in the row's order; the rows themselves are unchanged (same sets as brute
-    force); overflow of either capacity of the table is flagged."""
+    """Points beyond the rows are walls: the table's pieces belong to exactly the rows listing a wall,
+    ascending, and a row's pieces hold its walls in the row's order; the rows themselves are unchanged
+    (same sets as brute force); overflow of any capacity of the table is flagged."""
     rng = np.random.default_rng(3)
     n_rows = 300
     pts = rng.uniform(0, 0.3, size=(700, 2))
@@ -76,26 +76,31 @@ def test_the_wall_table_lists_each_rows_walls():
     assert n_walls.max() > 1 and (n_walls == 0).any()
     ref = brute_force_neighbors(pts, 0.03)[:n_rows]
     assert all(r <= g for r, g in zip(ref, _sets(idx, n)))
-    rows = np.asarray(nbrs.wall_rows)
-    listed = rows[rows < n_rows]
-    np.testing.assert_array_equal(listed, np.nonzero(n_walls)[0])
-    assert np.all(rows[len(listed):] == n_rows)
-    table = np.asarray(nbrs.wall_idx)
-    for r, row in zip(listed, table):
-        np.testing.assert_array_equal(row[: n_walls[r]], idx[r][is_wall[r]])
-        assert np.all(row[n_walls[r]:] == n)
-    assert np.all(table[len(listed):] == n)
-    # the allocated table does not overflow; one row short, or one wall too narrow, does (jitted:
-    # run op by op these rebuilds took 5 s each)
+    rows, table = np.asarray(nbrs.wall_rows), np.asarray(nbrs.wall_idx)
+    width = table.shape[1]
+    assert width < n_walls.max()  # some rows take more than one piece
+    used = rows < n_rows
+    np.testing.assert_array_equal(np.unique(rows[used]), np.nonzero(n_walls)[0])
+    assert np.all(np.diff(rows) >= 0) and np.all(rows[~used] == n_rows) and np.all(table[~used] == n)
+    for r in np.nonzero(n_walls)[0]:
+        pieces = table[rows == r]
+        assert len(pieces) == -(-n_walls[r] // width)
+        walls = pieces.reshape(-1)
+        np.testing.assert_array_equal(walls[: n_walls[r]], idx[r][is_wall[r]])
+        assert np.all(walls[n_walls[r]:] == n)
+    # the allocated table does not overflow; one row short, one wall too narrow or one piece short
+    # does (jitted: run op by op these rebuilds took 5 s each)
     assert not bool(nbrs.did_buffer_overflow)
     p = jnp.asarray(pts)
     rebuild = jax.jit(search.rebuild)
-    short = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed) - 1], wall_idx=nbrs.wall_idx[: len(listed) - 1, : n_walls.max()])
-    assert bool(rebuild(p, short).did_buffer_overflow)
-    narrow = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed)], wall_idx=nbrs.wall_idx[: len(listed), : n_walls.max() - 1])
-    assert bool(rebuild(p, narrow).did_buffer_overflow)
-    exact = nbrs.set(wall_rows=nbrs.wall_rows[: len(listed)], wall_idx=nbrs.wall_idx[: len(listed), : n_walls.max()])
+    listed, most = int((n_walls > 0).sum()), int(n_walls.max())
+    n_pieces = int(used.sum())
+    exact = nbrs.set(wall_rows=nbrs.wall_rows[:n_pieces], wall_idx=nbrs.wall_idx[:n_pieces], wall_rows_shape=(listed, most))
     assert not bool(rebuild(p, exact).did_buffer_overflow)
+    assert bool(rebuild(p, exact.set(wall_rows_shape=(listed - 1, most))).did_buffer_overflow)
+    assert bool(rebuild(p, exact.set(wall_rows_shape=(listed, most - 1))).did_buffer_overflow)
+    assert bool(rebuild(p, exact.set(wall_rows=nbrs.wall_rows[:n_pieces - 1],
+                                     wall_idx=nbrs.wall_idx[:n_pieces - 1])).did_buffer_overflow)
 
 
 @pytest.mark.parametrize("groups, slots, capacity",

@@ -15,8 +15,12 @@ def _rows(idx, n_points):
 
 
 def _wall_table(nbrs, n_rows, n_points):
-    return {int(r): set(int(j) for j in row if j < n_points)
-            for r, row in zip(np.asarray(nbrs.wall_rows), np.asarray(nbrs.wall_idx)) if r < n_rows}
+    """Each row's walls, over its pieces of the table."""
+    out = {}
+    for r, row in zip(np.asarray(nbrs.wall_rows), np.asarray(nbrs.wall_idx)):
+        if r < n_rows:
+            out.setdefault(int(r), set()).update(int(j) for j in row if j < n_points)
+    return out
 
 
 def _solvers(scene, **cfg):
