@@ -10,10 +10,10 @@ before each chunk to
 
     dt = min(cfl h / u_ref, the viscous and body-force limits, growth x the last chunk's dt, max_ratio x Solver.dt)
 
-where u_ref is the larger of the last chunk's fastest fluid particle and the fastest moving solid
-over the next chunk; the last one or two chunks are shortened to end on the run's end time. A chunk whose largest
-Courant number |u| dt / h came out above ``redo`` x cfl (the flow sped up inside it: an impact, a jet)
-is run again from its start at the step its speeds ask for. The step reads dt from
+where u_ref is the larger of the fastest fluid particle at the chunk's start and the fastest moving
+solid over the chunk; the last one or two chunks are shortened to end on the run's end time. A chunk
+whose largest Courant number |u| dt / h came out above ``redo`` x cfl (the flow sped up inside it: an
+impact, a jet) is run again from its start at the step its speeds ask for. The step reads dt from
 ``State.clock``, a traced value, so a new dt recompiles nothing and a chunk keeps its shapes. The
 step size is not differentiated: gradients (``jisph.rollout``) run with the clock they are given.
 """
