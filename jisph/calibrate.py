@@ -117,12 +117,17 @@ def check_bounds(params: Params, fit: dict, h_over_dx_max: float | None = None) 
     return out
 
 
-def check_gradient_options(smoothing=None, samples=8, names=("Gradient: smoothing", "Gradient: samples")):
-    """``Gradient``'s ranges, with the options named as the caller names them (``jisph calibrate``: its flags)."""
+def check_gradient_options(smoothing=None, samples=8, names=("Gradient: smoothing", "Gradient: samples"), n_params=None):
+    """``Gradient``'s ranges, with the options named as the caller names them (``jisph calibrate``: its
+    flags); with ``n_params`` also enough samples for a smoothed derivative of that many parameters
+    (opposite pairs along fewer directions than parameters span no slope)."""
     if smoothing is not None and not (np.isfinite(smoothing) and 0 < smoothing <= 0.5):
         raise ValueError(f"{names[0]} must be in (0, 0.5] (a fraction of each parameter's span), got {smoothing!r}")
     if not (isinstance(samples, int) and samples >= 2 and samples % 2 == 0):
         raise ValueError(f"{names[1]} must be an even integer >= 2 (pairs of opposite moves), got {samples!r}")
+    if smoothing is not None and n_params is not None and samples < 2 * n_params:
+        raise ValueError(f"{names[1]} ({samples}) must be at least twice the number of fitted parameters ({n_params}): "
+                         f"the smoothed derivative of {n_params} parameters needs at least {2 * n_params}")
 
 
 @dataclass(frozen=True)
@@ -179,9 +184,7 @@ def value_and_grad(f: Callable, gradient: Gradient | None = None, span=1.0) -> C
     def vg(theta):
         theta = jnp.asarray(theta)
         n = theta.size
-        if gradient.samples < 2 * n:  # opposite pairs along fewer directions than parameters: no slope
-            raise ValueError(f"Gradient: samples ({gradient.samples}) must be at least twice the number of fitted "
-                             f"parameters ({n}) for a smoothed derivative")
+        check_gradient_options(gradient.smoothing, gradient.samples, n_params=n)
         # the moves and the least-squares fit's pseudo-inverse are constants, settled here in numpy
         move = gradient.smoothing * np.asarray(span, float) * gradient.directions(n)
         move = np.concatenate([np.zeros((1, n)), move])  # the point itself first

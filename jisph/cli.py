@@ -144,8 +144,7 @@ def cmd_calibrate(a):
         check_out_dir(out)
         spec = load_scene_file(a.scene, a.overrides)
         fit = _parse_fit(a.fit, spec.config.h_over_dx_max)
-        if a.smoothing is not None and a.samples < 2 * len(fit):
-            raise ValueError(f"--samples {a.samples}: the smoothed derivative of {len(fit)} parameters needs at least {2 * len(fit)}")
+        cal.check_gradient_options(a.smoothing, a.samples, names=("--smoothing", "--samples"), n_params=len(fit))
         solver, params = build(spec)
         data = cal.load_sensor_data(a.data, spec.scene, a.units)
         cal.check_bounds(params, fit, spec.config.h_over_dx_max)

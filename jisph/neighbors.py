@@ -94,15 +94,19 @@ def split_wall_rows(wall_rows, wall_idx, n_pieces: int, width: int, n_rows: int,
 WALL_PIECE_WIDTH = 8  # walls per piece of the wall table (docs/results.md, throughput: 4, 8, 16 and 40 timed)
 
 
-def piece_shape(n_walls: np.ndarray, wall_rows_capacity: int, wall_capacity: int, extra_capacity: int):
-    """(pieces, width) of the wall table for the walls per row ``n_walls`` now: WALL_PIECE_WIDTH (at
-    most ``wall_capacity``) and room for twice the pieces now plus 16 ``extra_capacity`` (as for the
-    rows), at most what the per-row table can fill."""
+def wall_table_shape(n_walls: np.ndarray, n_rows: int, row_capacity: int, multiplier: float, extra_capacity: int):
+    """(rows, walls, pieces, width) of the wall table for the walls per row ``n_walls`` now: the per-row
+    table with room for twice the rows that now list a wall plus 16 ``extra_capacity``, each row for
+    ``multiplier`` x the most walls plus ``extra_capacity``; its pieces of WALL_PIECE_WIDTH walls (at most
+    the row's width) with room for twice the pieces now plus 16 ``extra_capacity``, at most what the
+    per-row table can fill."""
+    n_walls = np.asarray(n_walls)
     listed = n_walls[n_walls > 0]
-    width = max(1, min(wall_capacity, WALL_PIECE_WIDTH))
+    rows = min(n_rows, 2 * len(listed) + 16 * extra_capacity + 8)
+    walls = min(row_capacity, max(1, int(math.ceil(int(n_walls.max(initial=0)) * multiplier)) + extra_capacity))
+    width = max(1, min(walls, WALL_PIECE_WIDTH))
     now = int(np.sum(-(-listed // width)))
-    most = wall_rows_capacity * -(-wall_capacity // width)
-    return min(most, 2 * now + 16 * extra_capacity + 8), width
+    return rows, walls, min(rows * -(-walls // width), 2 * now + 16 * extra_capacity + 8), width
 
 
 class NeighborSearch(NamedTuple):
@@ -215,10 +219,7 @@ class NeighborSearch(NamedTuple):
         capacity = max(1, int(math.ceil(most * self.capacity_multiplier)) + extra_capacity)
         wall_shape = (0, 0, 0, 0)
         if self.n_rows is not None:
-            wall_rows, most_walls = int(np.sum(n_walls > 0)), int(n_walls.max(initial=0))
-            per_row = (min(m, 2 * wall_rows + 16 * extra_capacity + 8),
-                       min(capacity, max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
-            wall_shape = per_row + piece_shape(n_walls, *per_row, extra_capacity)
+            wall_shape = wall_table_shape(n_walls, m, capacity, self.capacity_multiplier, extra_capacity)
         return _build(self, points, capacity, cell_capacity, wall_shape)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:

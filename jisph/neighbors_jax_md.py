@@ -16,7 +16,6 @@ their rebuilds. jax-md is imported when this backend is built (its import takes 
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
@@ -24,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .neighbors import NeighborList, piece_shape, split_wall_rows
+from .neighbors import NeighborList, split_wall_rows, wall_table_shape
 
 
 class JaxMdSearch(NamedTuple):
@@ -76,10 +75,7 @@ class JaxMdSearch(NamedTuple):
         idx = np.asarray(jm.idx[:self.n_rows])
         n = points.shape[0]
         walls = (idx >= self.n_rows) & (idx < n)
-        wall_rows, most_walls = int(walls.any(1).sum()), int(walls.sum(1).max(initial=0))
-        per_row = (min(self.n_rows, 2 * wall_rows + 16 * extra_capacity + 8),
-                   min(idx.shape[1], max(1, int(math.ceil(most_walls * self.capacity_multiplier)) + extra_capacity)))
-        wall_shape = per_row + piece_shape(walls.sum(1), *per_row, extra_capacity)
+        wall_shape = wall_table_shape(walls.sum(1), self.n_rows, idx.shape[1], self.capacity_multiplier, extra_capacity)
         return jax.jit(self._ours, static_argnums=(2,))(jm, points, wall_shape)
 
     def update(self, points, nbrs: NeighborList) -> NeighborList:

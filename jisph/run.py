@@ -21,6 +21,7 @@ import numpy as np
 
 from .checks import check_h_over_dx, check_params
 from .state import Diagnostics, Params, State
+from .timestep import Adaptive, with_dt
 
 COMPILATION_CACHE_ENV = "JISPH_COMPILATION_CACHE"  # a directory, or "off"
 
@@ -159,12 +160,10 @@ def simulate(solver, state: State, params: Params, n_steps: int | None = None, c
     hist = History()
     t0 = time.perf_counter()
     if adaptive:
-        from .timestep import Adaptive
-
         chooser = Adaptive(solver, float(params.h_over_dx) * float(solver.scene.dx), chunk)
         if output_interval is not None:  # at most one output interval per chunk at the largest step
             chooser.steps = min(chunk, max(1, int(output_interval / chooser.dt_max)))
-        plan = _AdaptivePlan(chooser, until, output_interval)
+        plan = _AdaptivePlan(chooser, float(state.t), until, output_interval)
     else:
         plan = _FixedPlan([chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else []), snapshot_every)
     try:
@@ -200,15 +199,13 @@ class _AdaptivePlan:
     the last ones fitted to end on ``until``; a snapshot at the first chunk end at or after each
     output time, and at the end."""
 
-    def __init__(self, chooser, until, output_interval):
+    def __init__(self, chooser, t_start, until, output_interval):
         self.chooser, self.until, self.interval = chooser, float(until), output_interval
         self.tol = 1e-6 * max(abs(self.until), 1e-9)
-        self.next_out = None
+        self.next_out = self._after(t_start)
 
     def next(self, state, speed):
         t = float(state.t)
-        if self.next_out is None:
-            self.next_out = self._after(t)
         if t >= self.until - self.tol:
             return None
         dt = self.chooser.proposal(t, speed, float(state.clock.dt))  # the last chunk's dt (the fixed one at first)
@@ -255,8 +252,6 @@ def extra_slots(state, tries: int) -> int:
 
 
 def _chunks(solver, state, params, plan, progress, speed_limit, checkpoint, hist, t0):
-    from .timestep import with_dt
-
     tries = redos = 0
     hist.last_state = state
     speed = float(np.max(np.linalg.norm(np.asarray(state.u), axis=-1), initial=0.0))  # the fastest so far

@@ -102,11 +102,9 @@ class Adaptive:
     def courant(self, speed: float, dt: float) -> float:
         return speed * dt / self.h
 
-    def proposal(self, t: float, fluid_speed: float, last_dt: float | None) -> float:
-        """The dt the speeds ask for, before fitting the chunks to the output times."""
-        dt = self.dt_max
-        if last_dt is not None:
-            dt = min(dt, self.options.growth * last_dt)
+    def proposal(self, t: float, fluid_speed: float, last_dt: float) -> float:
+        """The dt the speeds ask for, before fitting the last chunks to the end time."""
+        dt = min(self.dt_max, self.options.growth * last_dt)
         for _ in range(2):  # the solids' speed over the chunk this dt would run
             u = max(fluid_speed, solid_speed(self.solver.scene, t, t + self.steps * dt))
             if u > 0:

@@ -142,7 +142,7 @@ class WallTable(NamedTuple):
 
     def row_sum(self, piece_values):
         """Each piece's row's sum of per-piece values (R, ...)."""
-        return self.at_rows(jnp.concatenate([self.to_rows(piece_values), jnp.zeros_like(piece_values[:1])]))
+        return self.at_rows(self.to_rows(piece_values))  # padding pieces (row n_fluid) read zero
 
     def first_of_row(self, chosen):
         """The first piece of each row among the pieces ``chosen`` (R,) bool."""
